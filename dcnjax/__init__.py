@@ -1,0 +1,79 @@
+"""dcnjax: potential-based reward shaping with directed graph convolution networks, in JAX.
+
+The method of Sang et al. (Front. Phys. 2023), φ_DCN, and its undirected baseline φ_GCN
+(Klissarov & Precup, NeurIPS 2020). Equation numbers refer to the seed paper; see the README
+for the map from equations to functions.
+"""
+
+from dcnjax.graph import (
+    TransitionGraph,
+    add_transitions,
+    adjacency,
+    assign_nodes,
+    create_graph,
+    mean_rewards,
+    node_features,
+    node_labels,
+    propagation_weights,
+)
+from dcnjax.losses import DCNLoss, dcn_loss, propagation_loss, supervised_loss
+from dcnjax.model import DCN
+from dcnjax.operators import (
+    digraph_operator,
+    digraph_operator_and_pagerank,
+    gcn_operator,
+    random_walk,
+    random_walk_with_self_loops,
+    symmetrized_operator,
+    teleport_matrix,
+)
+from dcnjax.pagerank import PageRankResult, pagerank, pagerank_solve
+from dcnjax.shaping import (
+    ShapingConfig,
+    graph_loss,
+    graph_operator,
+    init_params,
+    node_logits,
+    node_potentials,
+    potential,
+    shape,
+    shaping_reward,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DCN",
+    "DCNLoss",
+    "PageRankResult",
+    "ShapingConfig",
+    "TransitionGraph",
+    "add_transitions",
+    "adjacency",
+    "assign_nodes",
+    "create_graph",
+    "dcn_loss",
+    "digraph_operator",
+    "digraph_operator_and_pagerank",
+    "gcn_operator",
+    "graph_loss",
+    "graph_operator",
+    "init_params",
+    "mean_rewards",
+    "node_features",
+    "node_labels",
+    "node_logits",
+    "node_potentials",
+    "pagerank",
+    "pagerank_solve",
+    "potential",
+    "propagation_loss",
+    "propagation_weights",
+    "random_walk",
+    "random_walk_with_self_loops",
+    "shape",
+    "shaping_reward",
+    "supervised_loss",
+    "symmetrized_operator",
+    "teleport_matrix",
+]

@@ -1,0 +1,150 @@
+"""PageRank: the stationary distribution of the teleporting random walk (SPEC item 2, seed §4.1).
+
+For a row-stochastic ``P`` (n×n) and teleport probability ``μ`` the PageRank chain is
+
+    P_pr = (1 − μ) P + (μ / n) 1 1ᵀ,
+
+and ξ is its stationary *row* vector: ξ = ξ P_pr, ξ > 0, Σ ξ = 1. A dangling row of ``P`` (one
+that sums to 0, a node with no out-edge) is treated as teleporting uniformly, as networkx does,
+so no probability mass leaks out of the chain.
+
+Two solvers share one result type:
+
+* :func:`pagerank` — power iteration ``ξ ← (1 − μ) ξ P + (1 − (1 − μ) ξ P 1) / n`` inside a
+  bounded ``lax.while_loop``; the added term is the teleport *and* the dangling mass, so the
+  iterate stays on the simplex. The error contracts by at least ``1 − μ`` per step.
+  Warm-startable from a previous ξ.
+* :func:`pagerank_solve` — the direct linear solve ``(I − (1 − μ) P̂ᵀ) ξᵀ = (μ / n) 1``
+  (``P̂`` = ``P`` with dangling rows made uniform), O(n³) but exact in one shot.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from dcnjax import validation
+
+_HIGHEST = jax.lax.Precision.HIGHEST
+
+
+class PageRankResult(NamedTuple):
+    """Result of a PageRank computation.
+
+    Attributes:
+      pi: the stationary row vector ξ, shape ``(n,)``, positive and summing to 1.
+      iterations: number of power iterations run (0 for the direct solve), int32 scalar.
+      residual: ``‖ξ_k − ξ_{k−1}‖₁`` of the last power step (for the solve, ``‖ξ P_pr − ξ‖₁``).
+    """
+
+    pi: jax.Array
+    iterations: jax.Array
+    residual: jax.Array
+
+
+def _validate(P, mu, init) -> None:
+    validation.check_row_stochastic("P", P)
+    validation.check_open_unit_interval("mu", mu)
+    if init is not None:
+        if jnp.shape(init) != (jnp.shape(P)[0],):
+            raise ValueError(f"init must have shape ({jnp.shape(P)[0]},), got {jnp.shape(init)}")
+        validation.check_nonnegative("init", init)
+
+
+def fill_dangling_rows(P: jax.Array) -> jax.Array:
+    """P̂: ``P`` with every all-zero (dangling) row replaced by the uniform row 1ᵀ/n."""
+    dangling = jnp.sum(P, axis=1, keepdims=True) <= 0
+    return jnp.where(dangling, 1.0 / P.shape[0], P)
+
+
+def teleport_step(x: jax.Array, P: jax.Array, mu) -> jax.Array:
+    """One application of P_pr to a row vector on the simplex (SPEC item 2).
+
+    ``x (1 − μ) P`` plus the mass that leaves through teleport and dangling rows, ``1 − Σ``,
+    spread uniformly: exactly ``x P_pr`` with dangling rows uniform, for ``Σ x = 1``.
+    """
+    y = (1.0 - mu) * jnp.dot(x, P, precision=_HIGHEST)
+    return y + (1.0 - jnp.sum(y)) / x.shape[-1]
+
+
+def pagerank(
+    P: jax.Array,
+    mu: float | jax.Array,
+    *,
+    tol: float = 1e-6,
+    max_iters: int = 10_000,
+    init: jax.Array | None = None,
+) -> PageRankResult:
+    """PageRank ξ of ``P_pr = (1 − μ) P + (μ/n) 11ᵀ`` by power iteration (SPEC item 2, §4.1).
+
+    Iterates :func:`teleport_step` from ``init`` (normalised; uniform if ``None``) until
+    ``‖ξ_k − ξ_{k−1}‖₁ ≤ tol`` or ``max_iters`` steps, inside a ``lax.while_loop`` so it runs
+    under ``jit``/``vmap``. Since the step contracts the L1 distance by ``1 − μ``, a cold start
+    needs at most ``log(tol / 2) / log(1 − μ)`` steps (about 1,400 for μ = 0.01, tol = 1e-6);
+    a warm start from the previous ξ of a slowly changing graph needs far fewer.
+
+    Args:
+      P: dense row-stochastic ``(n, n)`` matrix; all-zero (dangling) rows teleport uniformly.
+      mu: teleport probability, in (0, 1).
+      tol: L1 stopping tolerance on successive iterates.
+      max_iters: iteration cap (the loop is bounded).
+      init: optional non-negative warm start of shape ``(n,)``.
+
+    Returns:
+      :class:`PageRankResult` ``(pi, iterations, residual)``.
+
+    Raises:
+      ValueError: on a non-square, negative, non-finite or non-stochastic ``P``, μ outside
+        (0, 1), a badly shaped ``init``, or ``max_iters < 1`` (value checks run on concrete
+        inputs only, i.e. outside ``jit``).
+    """
+    _validate(P, mu, init)
+    validation.check_positive_int("max_iters", max_iters)
+    n = P.shape[0]
+    dtype = jnp.result_type(P.dtype, jnp.float32)
+    P = P.astype(dtype)
+    if init is None:
+        x0 = jnp.full((n,), 1.0 / n, dtype)
+    else:
+        x0 = init.astype(dtype)
+        total = jnp.sum(x0)
+        x0 = jnp.where(total > 0, x0 / jnp.where(total > 0, total, 1.0), 1.0 / n)
+
+    def cond(carry):
+        _, k, residual = carry
+        return (residual > tol) & (k < max_iters)
+
+    def body(carry):
+        x, k, _ = carry
+        x_new = teleport_step(x, P, mu)
+        return x_new, k + 1, jnp.sum(jnp.abs(x_new - x))
+
+    x, k, residual = jax.lax.while_loop(
+        cond, body, (x0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype))
+    )
+    return PageRankResult(pi=x, iterations=k, residual=residual)
+
+
+def pagerank_solve(P: jax.Array, mu: float | jax.Array) -> PageRankResult:
+    """PageRank ξ by the direct linear solve ``(I − (1 − μ) P̂ᵀ) ξᵀ = (μ/n) 1`` (SPEC item 2).
+
+    ``P̂`` is ``P`` with dangling (all-zero) rows replaced by the uniform row, which makes the
+    system the exact fixed point of :func:`teleport_step`. The matrix is a non-singular
+    M-matrix for μ > 0, so the solve is well posed; ξ is renormalised to sum 1 and clipped at 0
+    against round-off. Costs O(n³): use it for small graphs and as a reference.
+
+    Returns:
+      :class:`PageRankResult` with ``iterations = 0`` and ``residual = ‖ξ P_pr − ξ‖₁``.
+    """
+    _validate(P, mu, None)
+    n = P.shape[0]
+    dtype = jnp.result_type(P.dtype, jnp.float32)
+    P = P.astype(dtype)
+    system = jnp.eye(n, dtype=dtype) - (1.0 - mu) * fill_dangling_rows(P).T
+    xi = jnp.linalg.solve(system, jnp.full((n,), mu / n, dtype))
+    xi = jnp.clip(xi, 0.0)
+    xi = xi / jnp.sum(xi)
+    residual = jnp.sum(jnp.abs(teleport_step(xi, P, mu) - xi))
+    return PageRankResult(pi=xi, iterations=jnp.asarray(0, jnp.int32), residual=residual)

@@ -1,0 +1,102 @@
+"""Input validation that runs in Python, before any compiled work.
+
+Shape and dtype checks always run (shapes are static, even under ``jit``). Value checks
+(negative entries, NaN/inf, row sums) need concrete numbers, so they run only when the
+argument is a concrete array or Python scalar, i.e. when a function is called eagerly; under
+``jit``/``vmap`` tracing they are skipped and the caller's own validation is what protects it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+
+
+def is_concrete(x: Any) -> bool:
+    """True when ``x`` holds concrete values (not a tracer inside ``jit``/``vmap``/``grad``)."""
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_open_unit_interval(name: str, value: Any) -> None:
+    """Raise ``ValueError`` unless ``0 < value < 1`` (skipped for traced values)."""
+    if not is_concrete(value):
+        return
+    v = np.asarray(value)
+    if v.shape != ():
+        raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
+    if not np.isfinite(v) or not 0.0 < float(v) < 1.0:
+        raise ValueError(f"{name} must lie in the open interval (0, 1), got {float(v)!r}")
+
+
+def check_unit_interval(name: str, value: Any, *, closed_low: bool = True) -> None:
+    """Raise ``ValueError`` unless ``value`` is in [0, 1] (or (0, 1] with ``closed_low=False``)."""
+    if not is_concrete(value):
+        return
+    v = float(np.asarray(value))
+    low_ok = v >= 0.0 if closed_low else v > 0.0
+    if not (np.isfinite(v) and low_ok and v <= 1.0):
+        interval = "[0, 1]" if closed_low else "(0, 1]"
+        raise ValueError(f"{name} must lie in {interval}, got {v!r}")
+
+
+def check_positive_int(name: str, value: Any) -> None:
+    """Raise ``ValueError`` unless ``value`` is a Python/NumPy integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
+def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    """Raise ``ValueError`` unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+
+
+def check_square_matrix(name: str, matrix: Any) -> None:
+    """Raise ``ValueError`` unless ``matrix`` is 2-D and square."""
+    shape = np.shape(matrix)
+    if len(shape) != 2 or shape[0] != shape[1]:
+        raise ValueError(f"{name} must be a square (n, n) matrix, got shape {shape}")
+    if shape[0] < 1:
+        raise ValueError(f"{name} must have at least one node, got shape {shape}")
+
+
+def check_finite(name: str, x: Any) -> None:
+    """Raise ``ValueError`` if a concrete ``x`` contains NaN or inf."""
+    if is_concrete(x) and not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError(f"{name} contains NaN or inf")
+
+
+def check_nonnegative(name: str, x: Any) -> None:
+    """Raise ``ValueError`` if a concrete ``x`` has a negative entry (NaN/inf checked first)."""
+    check_finite(name, x)
+    if is_concrete(x) and np.any(np.asarray(x) < 0):
+        raise ValueError(f"{name} must be non-negative; its smallest entry is {np.min(x)!r}")
+
+
+def check_adjacency(name: str, matrix: Any) -> None:
+    """A weighted adjacency matrix: square, finite, non-negative."""
+    check_square_matrix(name, matrix)
+    check_nonnegative(name, matrix)
+
+
+def check_row_stochastic(name: str, matrix: Any, *, atol: float = 1e-4) -> None:
+    """Square, non-negative, each row summing to 1 (or 0 for a dangling row)."""
+    check_adjacency(name, matrix)
+    if is_concrete(matrix):
+        sums = np.asarray(matrix, dtype=np.float64).sum(axis=1)
+        bad = ~(np.isclose(sums, 1.0, atol=atol) | np.isclose(sums, 0.0, atol=atol))
+        if np.any(bad):
+            row = int(np.argmax(bad))
+            raise ValueError(
+                f"{name} must be row-stochastic (rows sum to 1, or 0 for dangling nodes); "
+                f"row {row} sums to {sums[row]!r}"
+            )
+
+
+def check_leading_shape(name: str, x: Any, expected: tuple[int, ...], what: str) -> None:
+    """Raise ``ValueError`` unless ``x.shape[:len(expected)] == expected``."""
+    shape = tuple(np.shape(x))
+    if shape[: len(expected)] != tuple(expected):
+        raise ValueError(f"{name} must have leading shape {tuple(expected)} ({what}), got {shape}")
