@@ -1,0 +1,170 @@
+"""Training configuration: one frozen dataclass, validated up front, and named presets."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+from dcnjax import validation
+from dcnjax.envs import ENVIRONMENTS
+from dcnjax.graph import ASSIGNMENTS, GRAPH_MODES
+from dcnjax.shaping import ShapingConfig
+
+SHAPING_METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run depends on (hashable; the trainer closes over it).
+
+    Budget and batch: ``total_steps`` counts agent steps across all parallel environments;
+    each iteration collects ``num_envs × unroll_length`` of them, so a run has
+    ``total_steps // (num_envs · unroll_length)`` iterations.
+    """
+
+    # Environment
+    env: str = "halfcheetah"
+    delay: int = 20
+    episode_length: int = 1000
+    # Method
+    shaping: Literal["none", "gcn", "dcn"] = "dcn"
+    # Budget and batch
+    total_steps: int = 5_000_000
+    num_envs: int = 2048
+    unroll_length: int = 20
+    num_minibatches: int = 32
+    update_epochs: int = 4
+    # PPO (seed Table 1 where it applies)
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.1
+    entropy_coef: float = 0.01
+    value_coef: float = 0.5
+    max_grad_norm: float = 1.0
+    reward_scale: float = 1.0
+    normalize_observations: bool = True
+    policy_hidden: tuple[int, ...] = (32, 32, 32, 32)
+    value_hidden: tuple[int, ...] = (256, 256, 256)
+    # Shaping (seed Table 1: μ 0.01, λ = η 10, δ 0.9)
+    delta: float = 0.9
+    shaped_critic: bool = True
+    shaping_scale: float = 1.0
+    graph_nodes: int = 256
+    graph_mode: Literal["abstract", "trajectory"] = "abstract"
+    graph_assignment: Literal["simhash", "centroids"] = "simhash"
+    graph_decay: float = 1.0
+    dcn_every: int = 1
+    dcn_steps: int = 10
+    dcn_learning_rate: float = 1e-3
+    mu: float = ShapingConfig.mu
+    eta: float = ShapingConfig.eta
+    operator_variant: Literal["self_loops", "teleport"] = ShapingConfig.variant
+    pagerank_tol: float = ShapingConfig.tol
+    pagerank_max_iters: int = ShapingConfig.max_iters
+    binary_edges: bool = ShapingConfig.binary_edges
+    potential: Literal["beta", "alpha_beta"] = ShapingConfig.potential
+    label_mode: Literal["minmax", "positive"] = ShapingConfig.label_mode
+    dcn_hidden: int = ShapingConfig.hidden
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def batch_size(self) -> int:
+        """Agent steps per iteration, num_envs × unroll_length."""
+        return self.num_envs * self.unroll_length
+
+    @property
+    def num_iterations(self) -> int:
+        return self.total_steps // self.batch_size
+
+    @property
+    def shaping_config(self) -> ShapingConfig:
+        """The :class:`~dcnjax.ShapingConfig` of this run (``shaping`` must not be ``"none"``)."""
+        return ShapingConfig(
+            operator="dcn" if self.shaping == "none" else self.shaping,
+            mu=self.mu,
+            variant=self.operator_variant,
+            tol=self.pagerank_tol,
+            max_iters=self.pagerank_max_iters,
+            binary_edges=self.binary_edges,
+            potential=self.potential,
+            eta=self.eta,
+            hidden=self.dcn_hidden,
+            label_mode=self.label_mode,
+        )
+
+
+def _positive(name: str, value) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+
+
+def validate(c: TrainConfig) -> None:
+    """Raise ``ValueError`` with a one-line message for the first invalid field of ``c``."""
+    if c.env not in ENVIRONMENTS:
+        raise ValueError(f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
+    validation.check_choice("shaping", c.shaping, SHAPING_METHODS)
+    for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length",
+                 "num_minibatches", "update_epochs", "graph_nodes", "dcn_every", "dcn_steps"):
+        validation.check_positive_int(name, getattr(c, name))
+    if c.total_steps < c.batch_size:
+        raise ValueError(
+            f"total_steps={c.total_steps} is less than one iteration's batch "
+            f"(num_envs × unroll_length = {c.batch_size})"
+        )
+    if c.batch_size % c.num_minibatches:
+        raise ValueError(
+            f"num_envs × unroll_length = {c.batch_size} must be divisible by "
+            f"num_minibatches = {c.num_minibatches}"
+        )
+    for name in ("learning_rate", "clip_eps", "max_grad_norm", "reward_scale", "dcn_learning_rate"):
+        _positive(name, getattr(c, name))
+    for name in ("entropy_coef", "value_coef", "shaping_scale"):
+        value = getattr(c, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+    validation.check_unit_interval("gamma", c.gamma, closed_low=False)
+    validation.check_unit_interval("gae_lambda", c.gae_lambda)
+    validation.check_unit_interval("delta", c.delta)
+    validation.check_choice("graph_mode", c.graph_mode, GRAPH_MODES)
+    validation.check_choice("graph_assignment", c.graph_assignment, ASSIGNMENTS)
+    validation.check_unit_interval("graph_decay", c.graph_decay, closed_low=False)
+    for name in ("policy_hidden", "value_hidden"):
+        sizes = getattr(c, name)
+        if not sizes or any(not isinstance(h, int) or h < 1 for h in sizes):
+            raise ValueError(f"{name} must be a non-empty tuple of positive layer widths, got {sizes!r}")
+    if c.shaping != "none":
+        if c.graph_mode == "trajectory" and c.graph_nodes < c.batch_size:
+            raise ValueError(
+                f"graph_mode='trajectory' needs graph_nodes >= num_envs × unroll_length "
+                f"= {c.batch_size}, got {c.graph_nodes}"
+            )
+        if c.graph_mode == "abstract" and c.graph_assignment == "simhash" and c.graph_nodes & (c.graph_nodes - 1):
+            raise ValueError(f"graph_assignment='simhash' needs graph_nodes to be a power of two, got {c.graph_nodes}")
+        c.shaping_config  # validates μ, η, the operator variant, the potential and the labels
+
+
+#: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one
+#: GPU. ``seed``: the seed paper's Table 1 (8 processes, 128 steps, 4 minibatches, lr 2.5e-4).
+#: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes.
+PRESETS: dict[str, TrainConfig] = {
+    "brax": TrainConfig(),
+    "seed": TrainConfig(
+        num_envs=8, unroll_length=128, num_minibatches=4, update_epochs=4, learning_rate=2.5e-4,
+        total_steps=1_000_000,
+    ),
+    "cpu": TrainConfig(
+        num_envs=32, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
+        graph_nodes=128, dcn_steps=5, policy_hidden=(64, 64), value_hidden=(64, 64),
+    ),
+}
+
+
+def preset(name: str, **overrides) -> TrainConfig:
+    """The named preset with ``overrides`` applied (validated)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+    return dataclasses.replace(PRESETS[name], **overrides)

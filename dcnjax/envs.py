@@ -1,0 +1,166 @@
+"""Delayed-reward MuJoCo environments on Brax (seed §5.3: reward paid every 20 steps).
+
+``make_env(name, delay=20)`` builds a Brax environment (MJX physics, or Brax's ``generalized``
+pipeline for swimmer, which has no MJX version in Brax), bounds its episodes with Brax's
+``EpisodeWrapper`` (truncation kept apart from termination in ``state.info['truncation']``),
+and delays its reward with :class:`DelayedRewardWrapper`. The undelayed reward is kept in
+``state.info['true_reward']`` so that every report can show the true return. (Not in
+``state.metrics``: Brax's ``EpisodeWrapper`` sums the inner env's metric keys, which must not
+change between reset and step.)
+
+``training_env`` adds what a batched training loop needs: Brax's ``AutoResetWrapper`` and
+``VmapWrapper``, plus :class:`NextObservationWrapper`, which keeps the true successor
+observation (the terminal one at an episode end) in ``state.info['next_obs']`` before the
+auto-reset replaces ``state.obs``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax import envs as brax_envs
+from brax.envs.wrappers import training as brax_wrappers
+
+from dcnjax import validation
+
+def _patch_brax_fluid_clip() -> None:
+    """Brax 0.14.2's fluid model (swimmer) calls ``jnp.clip(x, a_min=...)``, removed in JAX 0.10.
+
+    Give ``brax.fluid`` a ``jnp`` whose ``clip`` also takes the old keywords; nothing else
+    changes. A no-op where ``jnp.clip`` still accepts them.
+    """
+    try:
+        jnp.clip(jnp.zeros(()), a_min=0.0)
+        return
+    except TypeError:
+        pass
+    import types
+
+    from brax import fluid
+
+    def clip(x, min=None, max=None, *, a_min=None, a_max=None):  # noqa: A002 (numpy's names)
+        return jnp.clip(x, a_min if min is None else min, a_max if max is None else max)
+
+    shim = types.SimpleNamespace(**{k: getattr(jnp, k) for k in dir(jnp) if not k.startswith("__")})
+    shim.clip = clip
+    fluid.jp = shim
+
+
+_patch_brax_fluid_clip()
+
+#: The delayed-reward study's environments and the Brax backend each runs on.
+MUJOCO_ENVS: dict[str, str] = {
+    "halfcheetah": "mjx",
+    "hopper": "mjx",
+    "walker2d": "mjx",
+    "ant": "mjx",
+    "humanoid": "mjx",
+    "swimmer": "generalized",  # Brax has no MJX swimmer
+}
+#: Small environments for tests and smoke runs.
+SMALL_ENVS: dict[str, str] = {
+    "inverted_pendulum": "mjx",
+    "inverted_double_pendulum": "mjx",
+    "fast": "generalized",  # Brax's trivial unit-test env; the backend is unused
+}
+ENVIRONMENTS: dict[str, str] = {**MUJOCO_ENVS, **SMALL_ENVS}
+
+
+class DelayedRewardWrapper(brax_envs.Wrapper):
+    """Accumulate the reward and pay it every ``delay`` steps or at the episode's end.
+
+    Must wrap an env whose ``done`` already includes truncation (Brax's ``EpisodeWrapper``), so
+    that the accumulated reward is flushed at time limits too. The counters live in
+    ``state.info['delay_reward']`` and ``state.info['delay_steps']`` and restart after every
+    payout, hence with every episode. ``state.info['true_reward']`` is the undelayed reward.
+    ``delay=1`` is the undelayed environment.
+    """
+
+    def __init__(self, env: brax_envs.Env, delay: int):
+        validation.check_positive_int("delay", delay)
+        super().__init__(env)
+        self.delay = delay
+
+    def reset(self, rng: jax.Array) -> brax_envs.State:
+        state = self.env.reset(rng)
+        zero = jnp.zeros_like(state.reward)
+        info = {
+            **state.info,
+            "delay_reward": zero,
+            "delay_steps": jnp.zeros_like(zero, jnp.int32),
+            "true_reward": zero,
+        }
+        return state.replace(reward=zero, info=info)
+
+    def step(self, state: brax_envs.State, action: jax.Array) -> brax_envs.State:
+        state = self.env.step(state, action)
+        accumulated = state.info["delay_reward"] + state.reward
+        steps = state.info["delay_steps"] + 1
+        pay = (steps >= self.delay) | (state.done > 0)
+        info = {
+            **state.info,
+            "delay_reward": jnp.where(pay, 0.0, accumulated),
+            "delay_steps": jnp.where(pay, 0, steps),
+            "true_reward": state.reward,
+        }
+        return state.replace(reward=jnp.where(pay, accumulated, 0.0), info=info)
+
+
+class NextObservationWrapper(brax_envs.Wrapper):
+    """Keep the observation a step produced in ``state.info['next_obs']``.
+
+    Placed inside Brax's ``AutoResetWrapper``, which swaps ``state.obs`` for the reset
+    observation when an episode ends; ``info['next_obs']`` still holds the true successor,
+    which bootstrapping at truncations and the transition graph both need.
+    """
+
+    def reset(self, rng: jax.Array) -> brax_envs.State:
+        state = self.env.reset(rng)
+        return state.replace(info={**state.info, "next_obs": state.obs})
+
+    def step(self, state: brax_envs.State, action: jax.Array) -> brax_envs.State:
+        state = self.env.step(state, action)
+        return state.replace(info={**state.info, "next_obs": state.obs})
+
+
+def make_env(
+    name: str,
+    *,
+    delay: int = 20,
+    episode_length: int = 1000,
+    backend: str | None = None,
+    **env_kwargs,
+) -> brax_envs.Env:
+    """A single (unbatched) delayed-reward environment.
+
+    Args:
+      name: one of :data:`ENVIRONMENTS` (the six of the study, or a small test env).
+      delay: pay the accumulated reward every ``delay`` steps (and at episode ends); 1 = none.
+      episode_length: time limit; reaching it is a truncation, not a termination.
+      backend: override the Brax backend (default: :data:`ENVIRONMENTS`' entry).
+      env_kwargs: passed to the Brax environment's constructor.
+    """
+    if name not in ENVIRONMENTS:
+        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
+    validation.check_positive_int("episode_length", episode_length)
+    validation.check_positive_int("delay", delay)
+    env = brax_envs.get_environment(name, backend=backend or ENVIRONMENTS[name], **env_kwargs)
+    env = brax_wrappers.EpisodeWrapper(env, episode_length, action_repeat=1)
+    return DelayedRewardWrapper(env, delay)
+
+
+def observation_size(env: brax_envs.Env) -> int:
+    """The observation size, by abstract evaluation of ``reset`` (Brax's ``env.observation_size``
+    runs an un-jitted reset, tens of seconds for an MJX env on CPU)."""
+    return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
+
+
+def training_env(env: brax_envs.Env, num_envs: int) -> brax_envs.Env:
+    """``num_envs`` copies of ``env`` that reset themselves and record ``info['next_obs']``.
+
+    ``reset`` takes one PRNG key (raw ``jax.random.PRNGKey`` form, as Brax expects) and splits
+    it across the copies.
+    """
+    validation.check_positive_int("num_envs", num_envs)
+    env = brax_wrappers.AutoResetWrapper(NextObservationWrapper(env))
+    return brax_wrappers.VmapWrapper(env, batch_size=num_envs)

@@ -1,0 +1,364 @@
+"""One compiled training program: PPO + transition graph + DCN shaping (Algorithm 1).
+
+``make_train(config)`` returns a pure ``train(key)``: the whole run, every iteration of
+
+1. a rollout of ``unroll_length`` steps in ``num_envs`` auto-resetting environments (``lax.scan``);
+2. the observation normaliser's update (Brax running statistics);
+3. the rollout's transitions added to the persistent graph G (Algorithm 1, line 4);
+4. PageRank warm-started from the last iteration, the operator of G, and every ``dcn_every``
+   iterations ``dcn_steps`` Adam steps on the DCN loss (line 7); then Φ at every node;
+5. GAE for the environment (delayed) reward and for the shaped reward r + F, mixed as
+   δ·norm(A) + (1 − δ)·norm(A_Φ) (line 9, SPEC item 8);
+6. PPO epochs over shuffled minibatches (line 10);
+
+runs inside one ``lax.scan`` under one ``jax.jit``. ``jax.vmap(train)`` over keys trains several
+seeds in one program. Per-iteration metrics are returned and, if a ``progress`` callback is
+given, streamed to the host with ``jax.debug.callback`` without leaving the compiled loop.
+
+Networks, the tanh-normal policy distribution and the observation normaliser are Brax's
+(``brax.training``); the loop is ours, because Brax's ``ppo.train`` cannot be fused into (and
+is broken on JAX >= 0.10).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from brax.training.acme import running_statistics, specs
+from brax.training.agents.ppo import networks as ppo_networks
+from brax.training import networks as brax_networks
+from brax.training import types as brax_types
+from flax import struct
+
+from dcnjax import envs as dcn_envs
+from dcnjax import graph as graph_lib
+from dcnjax import shaping as shaping_lib
+from dcnjax.advantages import gae, mix_advantages, standardize
+from dcnjax.config import TrainConfig
+
+Metrics = dict[str, jax.Array]
+ProgressFn = Callable[[dict[str, Any]], None]
+
+#: Per-iteration metrics every run reports (zeros where a method has no such quantity).
+METRIC_NAMES: tuple[str, ...] = (
+    "iteration", "env_steps", "true_return", "delayed_return", "episodes",
+    "reward_mean", "shaping_mean", "shaping_std", "potential_mean", "potential_std",
+    "dcn_loss", "dcn_supervised", "dcn_propagation", "pagerank_iterations", "pagerank_residual",
+    "policy_loss", "value_loss", "entropy", "approx_kl",
+)
+
+
+@struct.dataclass
+class ShapingState:
+    """The shaping half of the training state: graph G, the DCN and its optimiser, Φ."""
+
+    graph: graph_lib.TransitionGraph
+    params: Any
+    opt_state: Any
+    pagerank_pi: jax.Array  # last ξ, the next PageRank's warm start
+    node_phi: jax.Array  # Φ at every node
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a run carries from one iteration to the next (a pytree)."""
+
+    params: Any  # {"policy", "value", "shaped_value"}
+    opt_state: Any
+    normalizer: running_statistics.RunningStatisticsState
+    shaping: ShapingState | None
+    env_state: Any
+    key: jax.Array
+    env_steps: jax.Array
+    episode_true: jax.Array  # running (undelayed) return of each env's current episode
+    episode_delayed: jax.Array
+    last_true_return: jax.Array  # mean return of the most recently completed episodes
+    last_delayed_return: jax.Array
+
+
+@struct.dataclass
+class Rollout:
+    """One iteration's experience, time-major ``(unroll_length, num_envs, ...)``."""
+
+    obs: jax.Array
+    next_obs: jax.Array  # the true successor (terminal observation at episode ends)
+    raw_action: jax.Array  # pre-tanh action, what the log-probability is of
+    log_prob: jax.Array
+    reward: jax.Array  # the delayed reward the agent sees
+    true_reward: jax.Array
+    terminated: jax.Array
+    done: jax.Array  # terminated or truncated
+
+
+def _networks(config: TrainConfig, obs_size: int, action_size: int):
+    normalize = running_statistics.normalize if config.normalize_observations else brax_types.identity_observation_preprocessor
+    nets = ppo_networks.make_ppo_networks(
+        obs_size,
+        action_size,
+        preprocess_observations_fn=normalize,
+        policy_hidden_layer_sizes=config.policy_hidden,
+        value_hidden_layer_sizes=config.value_hidden,
+    )
+    shaped_value = brax_networks.make_value_network(
+        obs_size, preprocess_observations_fn=normalize, hidden_layer_sizes=config.value_hidden,
+        activation=jax.nn.swish,
+    )
+    return nets, shaped_value
+
+
+def make_train(
+    config: TrainConfig,
+    *,
+    env=None,
+    progress: ProgressFn | None = None,
+) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
+    """Build ``train(key) -> (final TrainState, per-iteration metrics)`` for ``config``.
+
+    Args:
+      config: the run's :class:`~dcnjax.config.TrainConfig` (validated on construction).
+      env: optional unbatched Brax environment to use instead of ``make_env(config.env, ...)``.
+      progress: optional host function called once per iteration (per seed under ``vmap``)
+        with a dict of scalar metrics; it must not block for long.
+
+    ``key`` is a raw ``jax.random.PRNGKey`` (Brax's environments expect that form). The
+    returned metrics are arrays of shape ``(num_iterations,)``, one entry per iteration.
+    """
+    base_env = env if env is not None else dcn_envs.make_env(
+        config.env, delay=config.delay, episode_length=config.episode_length
+    )
+    train_env = dcn_envs.training_env(base_env, config.num_envs)
+    obs_size, action_size = dcn_envs.observation_size(base_env), base_env.action_size
+    nets, shaped_value_net = _networks(config, obs_size, action_size)
+    dist = nets.parametric_action_distribution
+    use_shaping = config.shaping != "none"
+    sconfig = config.shaping_config
+    optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
+    dcn_optimizer = optax.adam(config.dcn_learning_rate)
+    num_iterations = config.num_iterations
+    minibatch = config.batch_size // config.num_minibatches
+
+    def policy_logits(params, normalizer, obs):
+        return nets.policy_network.apply(normalizer, params["policy"], obs)
+
+    def values(params, normalizer, obs):
+        v = nets.value_network.apply(normalizer, params["value"], obs)
+        v_shaped = shaped_value_net.apply(normalizer, params["shaped_value"], obs)
+        return v, v_shaped
+
+    def normalized(normalizer, obs):
+        return running_statistics.normalize(obs, normalizer) if config.normalize_observations else obs
+
+    # ---- initial state ------------------------------------------------------------------
+    def init(key) -> TrainState:
+        k_env, k_pol, k_val, k_sval, k_graph, k_dcn, key = jax.random.split(key, 7)
+        params = {
+            "policy": nets.policy_network.init(k_pol),
+            "value": nets.value_network.init(k_val),
+            "shaped_value": shaped_value_net.init(k_sval),
+        }
+        shaping_state = None
+        if use_shaping:
+            graph = graph_lib.create_graph(
+                config.graph_nodes, obs_size, key=k_graph, mode=config.graph_mode,
+                assignment=config.graph_assignment, decay=config.graph_decay,
+            )
+            dcn_params = shaping_lib.init_params(k_dcn, graph, sconfig)
+            n = config.graph_nodes
+            shaping_state = ShapingState(
+                graph=graph,
+                params=dcn_params,
+                opt_state=dcn_optimizer.init(dcn_params),
+                pagerank_pi=jnp.full((n,), 1.0 / n),
+                node_phi=jnp.zeros((n,)),
+            )
+        zeros = jnp.zeros((config.num_envs,))
+        return TrainState(
+            params=params,
+            opt_state=optimizer.init(params),
+            normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
+            shaping=shaping_state,
+            env_state=train_env.reset(k_env),
+            key=key,
+            env_steps=jnp.zeros((), jnp.int32),
+            episode_true=zeros,
+            episode_delayed=zeros,
+            last_true_return=jnp.full((), jnp.nan),  # NaN until the first episode ends
+            last_delayed_return=jnp.full((), jnp.nan),
+        )
+
+    # ---- 1. rollout ---------------------------------------------------------------------
+    def rollout(ts: TrainState, key):
+        def step(carry, k):
+            env_state, ep_true, ep_delayed, done_true, done_delayed, done_count = carry
+            logits = policy_logits(ts.params, ts.normalizer, env_state.obs)
+            raw = dist.sample_no_postprocessing(logits, k)
+            log_prob = dist.log_prob(logits, raw)
+            next_state = train_env.step(env_state, dist.postprocess(raw))
+            done = next_state.done
+            truncated = next_state.info["truncation"]
+            true_r = next_state.info["true_reward"]
+            ep_true, ep_delayed = ep_true + true_r, ep_delayed + next_state.reward
+            carry = (
+                next_state,
+                ep_true * (1 - done),
+                ep_delayed * (1 - done),
+                done_true + jnp.sum(ep_true * done),
+                done_delayed + jnp.sum(ep_delayed * done),
+                done_count + jnp.sum(done),
+            )
+            record = Rollout(
+                obs=env_state.obs,
+                next_obs=next_state.info["next_obs"],
+                raw_action=raw,
+                log_prob=log_prob,
+                reward=next_state.reward,
+                true_reward=true_r,
+                terminated=done * (1 - truncated),
+                done=done,
+            )
+            return carry, record
+
+        zero = jnp.zeros(())
+        init_carry = (ts.env_state, ts.episode_true, ts.episode_delayed, zero, zero, zero)
+        keys = jax.random.split(key, config.unroll_length)
+        (env_state, ep_true, ep_delayed, s_true, s_delayed, count), traj = jax.lax.scan(step, init_carry, keys)
+        finished = count > 0
+        ts = ts.replace(
+            env_state=env_state,
+            episode_true=ep_true,
+            episode_delayed=ep_delayed,
+            env_steps=ts.env_steps + config.batch_size,
+            last_true_return=jnp.where(finished, s_true / jnp.maximum(count, 1), ts.last_true_return),
+            last_delayed_return=jnp.where(finished, s_delayed / jnp.maximum(count, 1), ts.last_delayed_return),
+        )
+        return ts, traj, count
+
+    # ---- 3–4. graph, DCN, potentials ----------------------------------------------------
+    def train_dcn(state: ShapingState, operator):
+        def loss(p):
+            parts = shaping_lib.graph_loss(p, state.graph, operator, sconfig)
+            return parts.total, parts
+
+        def adam_step(carry, _):
+            p, opt = carry
+            (_, parts), grads = jax.value_and_grad(loss, has_aux=True)(p)
+            updates, opt = dcn_optimizer.update(grads, opt, p)
+            return (optax.apply_updates(p, updates), opt), parts
+
+        (p, opt), parts = jax.lax.scan(adam_step, (state.params, state.opt_state), None, length=config.dcn_steps)
+        return state.replace(params=p, opt_state=opt), jax.tree.map(lambda x: x[-1], parts)
+
+    def update_shaping(state: ShapingState, traj: Rollout, normalizer, iteration):
+        s, s_next = normalized(normalizer, traj.obs), normalized(normalizer, traj.next_obs)
+        graph = graph_lib.add_transitions(state.graph, s, s_next, traj.reward, traj.done)
+        state = state.replace(graph=graph)
+        operator, pr = shaping_lib.graph_operator(graph, sconfig, init=state.pagerank_pi)
+        idle = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: train_dcn(state, operator)[1]))
+        state, parts = jax.lax.cond(
+            iteration % config.dcn_every == 0,
+            lambda st: train_dcn(st, operator),
+            lambda st: (st, idle),
+            state,
+        )
+        node_phi = shaping_lib.node_potentials(state.params, graph, sconfig, operator=(operator, pr))
+        state = state.replace(pagerank_pi=pr.pi, node_phi=node_phi)
+        F = config.shaping_scale * shaping_lib.shape(
+            state.params, graph, s, s_next, gamma=config.gamma, terminated=traj.terminated > 0,
+            config=sconfig, node_phi=node_phi,
+        )
+        stats = {
+            "dcn_loss": parts.total, "dcn_supervised": parts.supervised, "dcn_propagation": parts.propagation,
+            "pagerank_iterations": pr.iterations.astype(jnp.float32), "pagerank_residual": pr.residual,
+            "potential_mean": jnp.mean(node_phi), "potential_std": jnp.std(node_phi),
+        }
+        return state, F, stats
+
+    # ---- 6. PPO -------------------------------------------------------------------------
+    def ppo_loss(params, normalizer, batch, key):
+        logits = policy_logits(params, normalizer, batch["obs"])
+        log_prob = dist.log_prob(logits, batch["raw_action"])
+        ratio = jnp.exp(log_prob - batch["log_prob"])
+        adv = batch["advantage"]
+        clipped = jnp.clip(ratio, 1.0 - config.clip_eps, 1.0 + config.clip_eps)
+        policy_loss = -jnp.mean(jnp.minimum(ratio * adv, clipped * adv))
+        v, v_shaped = values(params, normalizer, batch["obs"])
+        value_loss = 0.5 * jnp.mean((batch["target"] - v) ** 2)
+        if use_shaping and config.shaped_critic:
+            value_loss = value_loss + 0.5 * jnp.mean((batch["shaped_target"] - v_shaped) ** 2)
+        entropy = jnp.mean(dist.entropy(logits, key))
+        total = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
+        approx_kl = jnp.mean(batch["log_prob"] - log_prob)
+        return total, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy, "approx_kl": approx_kl}
+
+    def ppo_update(ts: TrainState, batch, key):
+        def minibatch_step(carry, inputs):
+            params, opt_state = carry
+            mb, k = inputs
+            grads, info = jax.grad(ppo_loss, has_aux=True)(params, ts.normalizer, mb, k)
+            updates, opt_state = optimizer.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), info
+
+        def epoch(carry, k):
+            k_perm, k_loss = jax.random.split(k)
+            perm = jax.random.permutation(k_perm, config.batch_size)
+            shuffled = jax.tree.map(lambda x: x[perm].reshape((config.num_minibatches, minibatch) + x.shape[1:]), batch)
+            keys = jax.random.split(k_loss, config.num_minibatches)
+            return jax.lax.scan(minibatch_step, carry, (shuffled, keys))
+
+        (params, opt_state), info = jax.lax.scan(
+            epoch, (ts.params, ts.opt_state), jax.random.split(key, config.update_epochs)
+        )
+        return ts.replace(params=params, opt_state=opt_state), jax.tree.map(jnp.mean, info)
+
+    # ---- one iteration ------------------------------------------------------------------
+    def iteration(ts: TrainState, index):
+        key, k_roll, k_ppo = jax.random.split(ts.key, 3)
+        ts = ts.replace(key=key)
+        ts, traj, episodes = rollout(ts, k_roll)
+        if config.normalize_observations:
+            ts = ts.replace(normalizer=running_statistics.update(ts.normalizer, traj.obs))
+        reward = traj.reward * config.reward_scale
+        v, v_shaped = values(ts.params, ts.normalizer, traj.obs)
+        v_next, v_shaped_next = values(ts.params, ts.normalizer, traj.next_obs)
+        advantages, targets = gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, config.gae_lambda)
+        stats = {name: jnp.zeros(()) for name in METRIC_NAMES}
+        if use_shaping:
+            shaping_state, F, shaping_stats = update_shaping(ts.shaping, traj, ts.normalizer, index)
+            ts = ts.replace(shaping=shaping_state)
+            stats.update(shaping_stats, shaping_mean=jnp.mean(F), shaping_std=jnp.std(F))
+            if not config.shaped_critic:
+                v_shaped, v_shaped_next = v, v_next
+            shaped_adv, shaped_targets = gae(
+                reward + F, v_shaped, v_shaped_next, traj.terminated, traj.done, config.gamma, config.gae_lambda
+            )
+            advantage = mix_advantages(advantages, shaped_adv, config.delta)
+        else:
+            shaped_targets = targets
+            advantage = standardize(advantages)
+        flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])
+        batch = {
+            "obs": flat(traj.obs), "raw_action": flat(traj.raw_action), "log_prob": flat(traj.log_prob),
+            "advantage": flat(advantage), "target": flat(targets), "shaped_target": flat(shaped_targets),
+        }
+        ts, ppo_info = ppo_update(ts, batch, k_ppo)
+        stats.update(
+            ppo_info,
+            iteration=index.astype(jnp.float32),
+            env_steps=ts.env_steps.astype(jnp.float32),
+            true_return=ts.last_true_return,
+            delayed_return=ts.last_delayed_return,
+            episodes=episodes,
+            reward_mean=jnp.mean(traj.reward),
+        )
+        if progress is not None:
+            jax.debug.callback(progress, stats)
+        return ts, stats
+
+    def train(key: jax.Array) -> tuple[TrainState, Metrics]:
+        ts = init(key)
+        return jax.lax.scan(iteration, ts, jnp.arange(num_iterations))
+
+    return train

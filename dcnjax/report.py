@@ -1,0 +1,141 @@
+"""Experiment reports: the JSON-lines record of runs, the results table and the learning curves."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from collections import defaultdict
+from importlib import metadata
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from dcnjax import stats
+
+#: Display names of the methods, in table order.
+METHOD_NAMES: dict[str, str] = {"none": "PPO", "gcn": "φ_GCN", "dcn": "φ_DCN"}
+
+
+def environment_info() -> dict:
+    """Device and library versions, for every record."""
+    import jax
+
+    def version(pkg):
+        try:
+            return metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            return None
+
+    device = jax.devices()[0]
+    return {
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
+        "device_count": jax.device_count(),
+        "host": platform.node(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "versions": {p: version(p) for p in ("dcnjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax")},
+    }
+
+
+def append_records(path: Path, records: Iterable[dict]) -> None:
+    """Append JSON lines to ``path`` and flush them to disk (never truncates)."""
+    with open(path, "a", encoding="utf-8") as f:
+        for record in records:
+            f.write(json.dumps(record, default=_jsonable) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _jsonable(x):
+    if isinstance(x, (np.ndarray, np.generic)):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def read_records(path: Path) -> list[dict]:
+    with open(path, encoding="utf-8") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def _grouped(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    groups = defaultdict(list)
+    for r in records:
+        groups[(r["env"], r["method"])].append(r)
+    return groups
+
+
+def _cell(samples: np.ndarray, statistic: stats.Statistic) -> str:
+    est = stats.bootstrap(samples, statistic)
+    return f"{est.value:.1f} [{est.low:.1f}, {est.high:.1f}]"
+
+
+def results_table(records: list[dict]) -> str:
+    """Table 3's layout in Markdown: one row per environment, mean and IQM per method.
+
+    Each cell is the statistic over seeds of the final true (undelayed) return, with its 95%
+    percentile-bootstrap confidence interval.
+    """
+    groups = _grouped(records)
+    envs = list(dict.fromkeys(r["env"] for r in records))
+    methods = [m for m in METHOD_NAMES if any(r["method"] == m for r in records)]
+    header = ["env"] + [f"{METHOD_NAMES[m]} {s}" for m in methods for s in ("mean", "IQM")] + ["seeds", "steps"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for env in envs:
+        row, seeds, budget = [env], set(), set()
+        for m in methods:
+            runs = groups.get((env, m), [])
+            if not runs:
+                row += ["–", "–"]
+                continue
+            finals = np.array([r["final_return"] for r in runs])
+            row += [_cell(finals, "mean"), _cell(finals, "iqm")]
+            seeds.add(len(runs))
+            budget.add(runs[0]["env_steps"][-1])
+        row += ["/".join(map(str, sorted(seeds))), "/".join(f"{int(b):,}" for b in sorted(budget))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(records: list[dict], path: Path) -> None:
+    """Figure 4's layout: true return against env steps, one panel per environment,
+    mean over seeds and its 95% bootstrap band per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _grouped(records)
+    envs = list(dict.fromkeys(r["env"] for r in records))
+    cols = min(3, len(envs))
+    rows = -(-len(envs) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 3.4 * rows), squeeze=False)
+    for ax, env in zip(axes.flat, envs):
+        for m in METHOD_NAMES:
+            runs = groups.get((env, m))
+            if not runs:
+                continue
+            x = np.asarray(runs[0]["env_steps"], np.float64)
+            y = np.array([r["true_returns"] for r in runs], np.float64)
+            valid = np.all(np.isfinite(y), axis=0)  # from the first iteration every seed finished an episode
+            if not valid.any():
+                continue
+            start = int(np.argmax(valid))
+            x, y = x[start:], y[:, start:]
+            est = stats.bootstrap(y, "mean", resamples=1000)
+            ax.plot(x, est.value, label=f"{METHOD_NAMES[m]} (n={len(runs)})")
+            ax.fill_between(x, est.low, est.high, alpha=0.25)
+        ax.set_title(f"{env} (delayed reward)")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("true episode return")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in list(axes.flat)[len(envs):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

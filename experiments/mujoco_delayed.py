@@ -1,0 +1,175 @@
+"""Delayed-reward MuJoCo study (seed Table 3 and Figure 4): PPO, φ_GCN and φ_DCN.
+
+    python experiments/mujoco_delayed.py                       # CPU default: hopper, 3 methods, 4 seeds
+    python experiments/mujoco_delayed.py --preset brax --envs halfcheetah hopper walker2d ant swimmer humanoid
+
+For every environment and method, the seeds train in one compiled program (``jax.vmap`` over
+keys). Writes to ``--out``: ``results.jsonl`` (one record per run), ``table.md`` (mean and IQM of
+the final true return with 95% bootstrap CIs) and ``curves.png`` (true return vs env steps),
+and prints the table. Seeds ``--seed-start`` … are evaluation seeds: tune on others.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import sys
+import time
+from pathlib import Path
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+from tqdm import tqdm
+
+from dcnjax import config as config_lib
+from dcnjax import ppo, report
+
+Method = Literal["none", "gcn", "dcn"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Delayed-reward MuJoCo study: PPO, φ_GCN and φ_DCN."""
+
+    envs: tuple[str, ...] = ("hopper",)
+    """Environments (halfcheetah hopper walker2d ant swimmer humanoid, or a small test env)."""
+    methods: tuple[Method, ...] = ("none", "gcn", "dcn")
+    """Methods: none = plain PPO on the delayed reward, gcn = φ_GCN, dcn = φ_DCN."""
+    seeds: int = 4
+    """Number of seeds per (env, method), trained together in one vmapped program."""
+    seed_start: int = 100
+    """First evaluation seed (seeds below 100 are for development and tuning)."""
+    preset: str = "cpu"
+    """Hyper-parameter preset: cpu (laptop, minutes), brax (one GPU, MJX-parallel), seed (Table 1)."""
+    total_steps: int | None = None
+    """Agent steps per run, across parallel envs (default: the preset's)."""
+    num_envs: int | None = None
+    """Parallel environments per run (default: the preset's)."""
+    delay: int = 20
+    """Reward delay in steps (1 = undelayed)."""
+    episode_length: int = 1000
+    """Time limit of an episode (a truncation, not a termination)."""
+    out: Path | None = None
+    """Output folder (default: runs/mujoco_delayed-<time>); refused if it already holds results."""
+    progress: bool = True
+    """Show a progress bar with env steps/s."""
+
+
+def run_config(args: Args, env: str, method: str) -> config_lib.TrainConfig:
+    overrides = dict(env=env, shaping=method, delay=args.delay, episode_length=args.episode_length)
+    if args.total_steps is not None:
+        overrides["total_steps"] = args.total_steps
+    if args.num_envs is not None:
+        overrides["num_envs"] = args.num_envs
+    return config_lib.preset(args.preset, **overrides)
+
+
+class Progress:
+    """Host side of the compiled loop's per-iteration callback: a tqdm bar over all seeds."""
+
+    def __init__(self, total: int, batch_size: int, label: str, enabled: bool):
+        self.batch_size = batch_size
+        self.bar = tqdm(total=total, desc=label, unit="it", disable=not enabled, dynamic_ncols=True, file=sys.stdout)
+        self.start = None
+        self.steps = 0.0
+        self.returns: dict[int, float] = {}
+
+    def __call__(self, metrics):
+        if self.start is None:  # the first callback marks the end of compilation
+            self.start = time.perf_counter()
+        self.steps += self.batch_size
+        ret = float(metrics["true_return"])
+        if np.isfinite(ret):
+            self.returns[int(metrics["iteration"])] = ret
+        elapsed = time.perf_counter() - self.start
+        self.bar.update(1)
+        if self.bar.n % 10 == 0:
+            last = self.returns.get(max(self.returns), float("nan")) if self.returns else float("nan")
+            self.bar.set_postfix(steps_per_s=f"{self.steps / max(elapsed, 1e-9):,.0f}", ret=f"{last:.1f}")
+
+    def close(self):
+        self.bar.close()
+
+
+def train_seeds(cfg: config_lib.TrainConfig, seeds: list[int], progress: bool, label: str):
+    """Train all ``seeds`` of one config in one program; returns metrics and timings."""
+    tracker = Progress(cfg.num_iterations * len(seeds), cfg.batch_size, label, progress)
+    train = jax.jit(jax.vmap(ppo.make_train(cfg, progress=tracker if progress else None)))
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    t0 = time.perf_counter()
+    compiled = train.lower(keys).compile()
+    compile_s = time.perf_counter() - t0
+    tracker.bar.reset()  # the bar's clock starts with the run, not with compilation
+    t0 = time.perf_counter()
+    _, metrics = compiled(keys)
+    metrics = jax.tree.map(np.asarray, jax.block_until_ready(metrics))
+    run_s = time.perf_counter() - t0
+    tracker.close()
+    memory = jax.devices()[0].memory_stats() or {}
+    return metrics, {"compile_s": compile_s, "run_s": run_s,
+                     "steps_per_s": len(seeds) * cfg.num_iterations * cfg.batch_size / run_s,
+                     "peak_device_bytes": memory.get("peak_bytes_in_use")}
+
+
+def final_return(true_returns: np.ndarray) -> float:
+    """Mean, over the last 10% of iterations, of the mean return of the episodes completed."""
+    tail = true_returns[-max(1, len(true_returns) // 10):]
+    return float(np.nanmean(tail)) if np.isfinite(tail).any() else float("nan")
+
+
+def main(args: Args) -> Path:
+    if args.seeds < 1:
+        raise SystemExit("error: --seeds must be >= 1")
+    try:  # validate every config before compiling anything
+        configs = {(e, m): run_config(args, e, m) for e in args.envs for m in args.methods}
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    out = args.out or Path("runs") / f"mujoco_delayed-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    if (out / "results.jsonl").exists():
+        raise SystemExit(f"error: {out} already holds results.jsonl; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    info = report.environment_info()
+    command = " ".join(["python", *sys.argv])
+    print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
+    records = []
+    for (env, method), cfg in configs.items():
+        label = f"{env}/{report.METHOD_NAMES[method]}"
+        metrics, timing = train_seeds(cfg, seeds, args.progress, label)
+        peak = timing["peak_device_bytes"]
+        print(f"{label}: compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
+              f"{timing['steps_per_s']:,.0f} env steps/s"
+              + (f", peak device memory {peak / 2**30:.2f} GiB" if peak else ""))
+        batch = []
+        for i, seed in enumerate(seeds):
+            per_seed = {k: v[i] for k, v in metrics.items()}
+            batch.append({
+                "env": env, "method": method, "seed": seed, "budget": cfg.total_steps,
+                "final_return": final_return(per_seed["true_return"]),
+                "true_returns": per_seed["true_return"], "delayed_returns": per_seed["delayed_return"],
+                "env_steps": per_seed["env_steps"],
+                "metrics": {k: v for k, v in per_seed.items() if k not in ("true_return", "delayed_return", "env_steps")},
+                "timing": timing, "config": dataclasses.asdict(cfg), "command": command, **info,
+            })
+        if not np.isfinite([r["final_return"] for r in batch]).all():
+            print(f"warning: {label}: some seed finished no episode; raise --total-steps or lower --episode-length")
+        report.append_records(out / "results.jsonl", batch)
+        records += batch
+    table = report.results_table(records)
+    (out / "table.md").write_text(
+        f"# Delayed-reward MuJoCo (delay {args.delay}), final true return\n\n"
+        f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
+        f"jax {info['versions']['jax']}.  \nCells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
+        + table,
+        encoding="utf-8",
+    )
+    report.plot_curves(records, out / "curves.png")
+    print(table)
+    return out
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,59 @@
+"""The main job's command line at a reduced budget: its three output files, and its refusals."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "experiments" / "mujoco_delayed.py"
+
+
+def run_cli(*args, timeout=900):
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path):
+    out = tmp_path / "study"
+    proc = run_cli("--total-steps", "8192", "--seeds", "2", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert sorted((r["env"], r["method"], r["seed"]) for r in records) == sorted(
+        ("hopper", m, s) for m in ("none", "gcn", "dcn") for s in (100, 101)
+    )
+    for r in records:
+        assert r["budget"] == 8192 and r["env_steps"][-1] == 8192
+        assert len(r["true_returns"]) == len(r["env_steps"]) == 8
+        assert r["final_return"] == pytest.approx(r["final_return"])  # finite
+        assert r["config"]["shaping"] == r["method"] and r["config"]["delay"] == 20
+        assert r["timing"]["compile_s"] > 0 and r["timing"]["steps_per_s"] > 0
+        assert r["versions"]["jax"] and r["device"].startswith("cpu")
+        assert "mujoco_delayed.py" in r["command"]
+    table = (out / "table.md").read_text()
+    for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", "8,192"):
+        assert word in table
+    assert table.count("[") >= 6  # a CI for each cell
+    assert proc.stdout.count("| hopper |") == 1  # the table is printed
+    png = (out / "curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+    # Rerunning into the same folder is refused, and nothing is overwritten.
+    before = (out / "results.jsonl").read_bytes()
+    again = run_cli("--total-steps", "8192", "--seeds", "1", "--out", str(out))
+    assert again.returncode != 0 and "already holds results" in again.stderr
+    assert (out / "results.jsonl").read_bytes() == before
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--envs", "pong"], "unknown environment 'pong'"),
+    (["--total-steps", "10"], "less than one iteration"),
+    (["--seeds", "0"], "--seeds must be >= 1"),
+    (["--preset", "gpu"], "unknown preset"),
+])
+def test_bad_flags_fail_fast_with_one_line(tmp_path, args, message):
+    proc = run_cli(*args, "--out", str(tmp_path / "x"), timeout=120)
+    assert proc.returncode != 0
+    assert message in proc.stderr
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,138 @@
+"""The fused training program: learning, shaping end to end, vmap, determinism, tracing."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dcnjax import ppo
+from dcnjax.config import TrainConfig, preset
+
+# Brax's trivial `fast` env compiles in seconds: the plumbing tests use it.
+FAST = TrainConfig(
+    env="fast", episode_length=40, delay=5, num_envs=8, unroll_length=16, num_minibatches=4,
+    update_epochs=2, total_steps=8 * 16 * 6, graph_nodes=16, dcn_steps=2, dcn_every=2,
+    policy_hidden=(16,), value_hidden=(16,),
+)
+
+
+def leaves_close(a, b, **tol):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64), **tol)
+
+
+def test_same_seed_is_bit_identical_and_train_traces_once():
+    traces = []
+    train_fn = ppo.make_train(FAST)
+
+    def counted(key):
+        traces.append(1)
+        return train_fn(key)
+
+    train = jax.jit(counted)
+    first = train(jax.random.PRNGKey(1))
+    other = train(jax.random.PRNGKey(2))
+    again = train(jax.random.PRNGKey(1))
+    assert len(traces) == 1
+    for x, y in zip(jax.tree.leaves(first), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(first[0].params["policy"]["params"]["hidden_0"]["kernel"],
+                              other[0].params["policy"]["params"]["hidden_0"]["kernel"])
+
+
+@pytest.mark.parametrize("shaping", ["none", "dcn"])
+def test_vmapped_seeds_equal_seeds_trained_one_at_a_time(shaping):
+    cfg = dataclasses.replace(FAST, shaping=shaping)
+    train = ppo.make_train(cfg)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in (3, 4)])
+    batched = jax.jit(jax.vmap(train))(keys)
+    single = jax.jit(train)
+    for i in range(2):
+        one = single(keys[i])
+        leaves_close(jax.tree.map(lambda x: x[i], batched[1]), one[1], rtol=1e-4, atol=1e-5)
+        leaves_close(jax.tree.map(lambda x: x[i], batched[0].params), one[0].params, rtol=1e-4, atol=1e-6)
+
+
+def test_no_shaping_equals_dcn_with_the_shaped_advantage_weighted_zero():
+    """shaping='none' builds no graph; dcn with δ = 1 (and one critic) must update PPO identically,
+    so nothing in the shaping path perturbs the PPO path (RNG streams, batches, losses)."""
+    key = jax.random.PRNGKey(5)
+    plain_state, plain = jax.jit(ppo.make_train(dataclasses.replace(FAST, shaping="none")))(key)
+    assert plain_state.shaping is None
+    mixed_cfg = dataclasses.replace(FAST, shaping="dcn", delta=1.0, shaped_critic=False)
+    mixed_state, mixed = jax.jit(ppo.make_train(mixed_cfg))(key)
+    assert float(np.abs(mixed["shaping_std"]).max()) > 0  # the shaping really ran
+    leaves_close(plain_state.params["policy"], mixed_state.params["policy"], rtol=1e-5, atol=1e-6)
+    leaves_close(plain_state.params["value"], mixed_state.params["value"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(plain["true_return"], mixed["true_return"], rtol=1e-5)
+    # A negative control: δ < 1 must change the policy.
+    changed_state, _ = jax.jit(ppo.make_train(dataclasses.replace(mixed_cfg, delta=0.5)))(key)
+    assert not np.allclose(plain_state.params["policy"]["params"]["hidden_0"]["kernel"],
+                           changed_state.params["policy"]["params"]["hidden_0"]["kernel"], atol=1e-6)
+
+
+def test_plain_ppo_learns_inverted_pendulum():
+    """Random play scores about 7; PPO must balance the pole far longer within 100k steps."""
+    cfg = preset("cpu", env="inverted_pendulum", shaping="none", delay=1, total_steps=100_352,
+                 num_envs=32, unroll_length=32)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
+    _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(keys)
+    returns = np.asarray(metrics["true_return"])
+    assert returns.shape == (2, cfg.num_iterations)
+    assert np.all(returns[:, :3] < 30)  # starts near random play
+    assert np.all(returns[:, -5:].mean(axis=1) > 60), returns[:, -5:]
+
+
+@pytest.mark.parametrize("shaping", ["gcn", "dcn"])
+def test_shaping_runs_end_to_end_on_mjx(shaping):
+    cfg = preset("cpu", env="inverted_pendulum", shaping=shaping, total_steps=32 * 32 * 6,
+                 num_envs=32, unroll_length=32, graph_nodes=64)
+    state, m = jax.jit(ppo.make_train(cfg))(jax.random.PRNGKey(0))
+    for name in ppo.METRIC_NAMES:
+        assert np.all(np.isfinite(m[name])), name
+    assert np.all(m["dcn_loss"] > 0) and np.all(m["shaping_std"] > 0)
+    assert np.all(m["env_steps"] == 32 * 32 * np.arange(1, 7))
+    if shaping == "dcn":
+        assert np.all(m["pagerank_iterations"] >= 1) and np.all(m["pagerank_residual"] <= cfg.pagerank_tol)
+    else:
+        assert np.all(m["pagerank_iterations"] == 0)
+    graph = state.shaping.graph
+    assert float(graph.counts.sum()) == cfg.total_steps  # every transition reached the graph
+
+
+def test_progress_callback_streams_every_iteration():
+    seen = []
+    train = jax.jit(ppo.make_train(FAST, progress=lambda m: seen.append(int(m["iteration"]))))
+    jax.block_until_ready(train(jax.random.PRNGKey(0)))
+    assert sorted(seen) == list(range(FAST.num_iterations))
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(total_steps=10), "less than one iteration"),
+    (dict(num_minibatches=3), "divisible by num_minibatches"),
+    (dict(num_envs=0), "num_envs must be an integer >= 1"),
+    (dict(gamma=1.5), "gamma must lie in"),
+    (dict(delta=-0.1), "delta must lie in"),
+    (dict(mu=0.0), "mu must lie in the open interval"),
+    (dict(env="pong"), "unknown environment 'pong'"),
+    (dict(shaping="rnd"), "shaping must be one of"),
+    (dict(graph_nodes=100), "power of two"),
+    (dict(graph_mode="trajectory", graph_nodes=64), "graph_nodes >= num_envs"),
+    (dict(learning_rate=-1.0), "learning_rate must be a positive number"),
+    (dict(policy_hidden=()), "policy_hidden must be a non-empty tuple"),
+])
+def test_config_validation(bad, message):
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(FAST, **bad)
+
+
+def test_presets():
+    for name in ("brax", "seed", "cpu"):
+        cfg = preset(name)
+        assert (cfg.mu, cfg.eta, cfg.delta, cfg.clip_eps, cfg.entropy_coef, cfg.gamma) == (0.01, 10.0, 0.9, 0.1, 0.01, 0.99)
+    seed = preset("seed")
+    assert (seed.num_envs, seed.unroll_length, seed.num_minibatches, seed.learning_rate) == (8, 128, 4, 2.5e-4)
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("gpu")
