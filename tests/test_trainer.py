@@ -136,3 +136,18 @@ def test_presets():
     assert (seed.num_envs, seed.unroll_length, seed.num_minibatches, seed.learning_rate) == (8, 128, 4, 2.5e-4)
     with pytest.raises(ValueError, match="unknown preset"):
         preset("gpu")
+
+
+@pytest.mark.parametrize("options", [
+    dict(graph_mode="trajectory", graph_nodes=8 * 16, potential="alpha_beta", label_mode="positive"),
+    dict(operator_variant="teleport", binary_edges=True, graph_assignment="centroids", graph_nodes=12,
+         graph_decay=0.9, shaped_critic=False),
+])
+def test_graph_and_operator_options_run_end_to_end(options):
+    cfg = dataclasses.replace(FAST, **options)
+    state, m = jax.jit(ppo.make_train(cfg))(jax.random.PRNGKey(0))
+    for name in ppo.METRIC_NAMES:
+        if name not in ("true_return", "delayed_return"):  # NaN until an episode ends
+            assert np.all(np.isfinite(m[name])), name
+    assert np.all(m["pagerank_iterations"] >= 1)
+    assert state.shaping.node_phi.shape == (cfg.graph_nodes,)
