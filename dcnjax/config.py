@@ -20,7 +20,8 @@ class TrainConfig:
 
     Budget and batch: ``total_steps`` counts agent steps across all parallel environments;
     each iteration collects ``num_envs × unroll_length`` of them, so a run has
-    ``total_steps // (num_envs · unroll_length)`` iterations.
+    ``total_steps // (num_envs · unroll_length)`` batches; with observation normalisation the
+    first batch is a warm-up that only primes the statistics.
     """
 
     # Environment
@@ -77,7 +78,13 @@ class TrainConfig:
         return self.num_envs * self.unroll_length
 
     @property
+    def warmup_batches(self) -> int:
+        """Rollouts before the first update (1 primes the observation statistics)."""
+        return 1 if self.normalize_observations else 0
+
+    @property
     def num_iterations(self) -> int:
+        """Iterations (batches) of the run, the warm-up included."""
         return self.total_steps // self.batch_size
 
     @property
@@ -110,10 +117,10 @@ def validate(c: TrainConfig) -> None:
     for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length",
                  "num_minibatches", "update_epochs", "graph_nodes", "dcn_every", "dcn_steps"):
         validation.check_positive_int(name, getattr(c, name))
-    if c.total_steps < c.batch_size:
+    if c.num_iterations <= c.warmup_batches:
         raise ValueError(
             f"total_steps={c.total_steps} is less than one iteration's batch "
-            f"(num_envs × unroll_length = {c.batch_size})"
+            f"(num_envs × unroll_length = {c.batch_size}) after {c.warmup_batches} warm-up batch(es)"
         )
     if c.batch_size % c.num_minibatches:
         raise ValueError(
@@ -157,7 +164,7 @@ PRESETS: dict[str, TrainConfig] = {
         total_steps=1_000_000,
     ),
     "cpu": TrainConfig(
-        num_envs=32, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
+        num_envs=24, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
         graph_nodes=128, dcn_steps=5, policy_hidden=(64, 64), value_hidden=(64, 64),
     ),
 }

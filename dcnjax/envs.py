@@ -11,7 +11,9 @@ change between reset and step.)
 ``training_env`` adds what a batched training loop needs: Brax's ``AutoResetWrapper`` and
 ``VmapWrapper``, plus :class:`NextObservationWrapper`, which keeps the true successor
 observation (the terminal one at an episode end) in ``state.info['next_obs']`` before the
-auto-reset replaces ``state.obs``.
+auto-reset replaces ``state.obs``. Brax's auto-reset restarts every episode from the start
+state its env was first reset to; :func:`refresh_reset_states` draws new ones, and the trainer
+calls it once per batch, so episodes start from the environment's random initial states.
 """
 
 from __future__ import annotations
@@ -164,3 +166,19 @@ def training_env(env: brax_envs.Env, num_envs: int) -> brax_envs.Env:
     validation.check_positive_int("num_envs", num_envs)
     env = brax_wrappers.AutoResetWrapper(NextObservationWrapper(env))
     return brax_wrappers.VmapWrapper(env, batch_size=num_envs)
+
+
+def refresh_reset_states(env: brax_envs.Env, state: brax_envs.State, key: jax.Array) -> brax_envs.State:
+    """Give a :func:`training_env` state new random start states for its auto-reset.
+
+    Brax's ``AutoResetWrapper`` restores ``info['first_pipeline_state']`` and
+    ``info['first_obs']``, fixed at the first ``reset``; this replaces both with a fresh
+    ``env.reset(key)``, leaving the running episodes untouched. Costs one reset of every env.
+    """
+    fresh = env.reset(key)
+    info = {
+        **state.info,
+        "first_pipeline_state": fresh.info["first_pipeline_state"],
+        "first_obs": fresh.info["first_obs"],
+    }
+    return state.replace(info=info)

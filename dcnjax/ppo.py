@@ -2,14 +2,18 @@
 
 ``make_train(config)`` returns a pure ``train(key)``: the whole run, every iteration of
 
-1. a rollout of ``unroll_length`` steps in ``num_envs`` auto-resetting environments (``lax.scan``);
-2. the observation normaliser's update (Brax running statistics);
-3. the rollout's transitions added to the persistent graph G (Algorithm 1, line 4);
-4. PageRank warm-started from the last iteration, the operator of G, and every ``dcn_every``
+1. a rollout of ``unroll_length`` steps in ``num_envs`` auto-resetting environments (``lax.scan``),
+   whose episodes restart from start states drawn afresh for each batch;
+2. the rollout's transitions added to the persistent graph G (Algorithm 1, line 4);
+3. PageRank warm-started from the last iteration, the operator of G, and every ``dcn_every``
    iterations ``dcn_steps`` Adam steps on the DCN loss (line 7); then Φ at every node;
-5. GAE for the environment (delayed) reward and for the shaped reward r + F, mixed as
+4. GAE for the environment (delayed) reward and for the shaped reward r + F, mixed as
    δ·norm(A) + (1 − δ)·norm(A_Φ) (line 9, SPEC item 8);
-6. PPO epochs over shuffled minibatches (line 10);
+5. PPO epochs over shuffled minibatches (line 10), per-network gradient clipping, Adam;
+6. the observation normaliser's update (Brax running statistics) with the batch; everything
+   above used the statistics the rollout acted with, so PPO's ratio starts at exactly 1
+   (the first iteration is a warm-up that only primes them, compiled as a branch of the same
+   loop body);
 
 runs inside one ``lax.scan`` under one ``jax.jit``. ``jax.vmap(train)`` over keys trains several
 seeds in one program. Per-iteration metrics are returned and, if a ``progress`` callback is
@@ -42,13 +46,20 @@ from dcnjax.config import TrainConfig
 Metrics = dict[str, jax.Array]
 ProgressFn = Callable[[dict[str, Any]], None]
 
-#: Per-iteration metrics every run reports (zeros where a method has no such quantity).
-METRIC_NAMES: tuple[str, ...] = (
-    "iteration", "env_steps", "true_return", "delayed_return", "episodes",
-    "reward_mean", "shaping_mean", "shaping_std", "potential_mean", "potential_std",
+#: Per-iteration metrics of the update (zeros where a method has no such quantity, and in the
+#: warm-up iteration).
+LEARN_METRICS: tuple[str, ...] = (
+    "shaping_mean", "shaping_std", "potential_mean", "potential_std",
     "dcn_loss", "dcn_supervised", "dcn_propagation", "pagerank_iterations", "pagerank_residual",
     "policy_loss", "value_loss", "entropy", "approx_kl",
 )
+#: Every per-iteration metric a run reports.
+METRIC_NAMES: tuple[str, ...] = (
+    "iteration", "env_steps", "true_return", "delayed_return", "episodes", "true_return_sum", "reward_mean",
+) + LEARN_METRICS
+
+
+NETWORKS: tuple[str, ...] = ("policy", "value", "shaped_value")
 
 
 @struct.dataclass
@@ -119,7 +130,10 @@ def make_train(
 
     Args:
       config: the run's :class:`~dcnjax.config.TrainConfig` (validated on construction).
-      env: optional unbatched Brax environment to use instead of ``make_env(config.env, ...)``.
+      env: optional unbatched environment to use instead of ``make_env(config.env, ...)``
+        (``config.delay`` and ``config.episode_length`` are then not applied); it must be built
+        like :func:`~dcnjax.envs.make_env`'s, with ``info['truncation']`` and
+        ``info['true_reward']``.
       progress: optional host function called once per iteration (per seed under ``vmap``)
         with a dict of scalar metrics; it must not block for long.
 
@@ -135,7 +149,12 @@ def make_train(
     dist = nets.parametric_action_distribution
     use_shaping = config.shaping != "none"
     sconfig = config.shaping_config
-    optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
+    # Each network's gradient is clipped on its own: the critics' (delayed, unnormalised) value
+    # targets must not set the scale of the policy's step.
+    per_network = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
+    optimizer = optax.multi_transform(
+        {name: per_network for name in NETWORKS}, {name: name for name in NETWORKS}
+    )
     dcn_optimizer = optax.adam(config.dcn_learning_rate)
     num_iterations = config.num_iterations
     minibatch = config.batch_size // config.num_minibatches
@@ -143,10 +162,15 @@ def make_train(
     def policy_logits(params, normalizer, obs):
         return nets.policy_network.apply(normalizer, params["policy"], obs)
 
+    separate_critic = use_shaping and config.shaped_critic
+
     def values(params, normalizer, obs):
+        """V(s) for the environment reward, and the critic A_Φ uses (the same one unless
+        ``shaped_critic``)."""
         v = nets.value_network.apply(normalizer, params["value"], obs)
-        v_shaped = shaped_value_net.apply(normalizer, params["shaped_value"], obs)
-        return v, v_shaped
+        if not separate_critic:
+            return v, v
+        return v, shaped_value_net.apply(normalizer, params["shaped_value"], obs)
 
     def normalized(normalizer, obs):
         return running_statistics.normalize(obs, normalizer) if config.normalize_observations else obs
@@ -175,7 +199,7 @@ def make_train(
                 node_phi=jnp.zeros((n,)),
             )
         zeros = jnp.zeros((config.num_envs,))
-        return TrainState(
+        ts = TrainState(
             params=params,
             opt_state=optimizer.init(params),
             normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
@@ -188,9 +212,14 @@ def make_train(
             last_true_return=jnp.full((), jnp.nan),  # NaN until the first episode ends
             last_delayed_return=jnp.full((), jnp.nan),
         )
+        return ts
 
     # ---- 1. rollout ---------------------------------------------------------------------
     def rollout(ts: TrainState, key):
+        """Collect one batch; the auto-reset start states are drawn afresh for this batch."""
+        k_reset, key = jax.random.split(key)
+        env_state = dcn_envs.refresh_reset_states(train_env, ts.env_state, k_reset)
+
         def step(carry, k):
             env_state, ep_true, ep_delayed, done_true, done_delayed, done_count = carry
             logits = policy_logits(ts.params, ts.normalizer, env_state.obs)
@@ -222,7 +251,7 @@ def make_train(
             return carry, record
 
         zero = jnp.zeros(())
-        init_carry = (ts.env_state, ts.episode_true, ts.episode_delayed, zero, zero, zero)
+        init_carry = (env_state, ts.episode_true, ts.episode_delayed, zero, zero, zero)
         keys = jax.random.split(key, config.unroll_length)
         (env_state, ep_true, ep_delayed, s_true, s_delayed, count), traj = jax.lax.scan(step, init_carry, keys)
         finished = count > 0
@@ -234,7 +263,7 @@ def make_train(
             last_true_return=jnp.where(finished, s_true / jnp.maximum(count, 1), ts.last_true_return),
             last_delayed_return=jnp.where(finished, s_delayed / jnp.maximum(count, 1), ts.last_delayed_return),
         )
-        return ts, traj, count
+        return ts, traj, count, s_true
 
     # ---- 3–4. graph, DCN, potentials ----------------------------------------------------
     def train_dcn(state: ShapingState, operator):
@@ -258,7 +287,7 @@ def make_train(
         operator, pr = shaping_lib.graph_operator(graph, sconfig, init=state.pagerank_pi)
         idle = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: train_dcn(state, operator)[1]))
         state, parts = jax.lax.cond(
-            iteration % config.dcn_every == 0,
+            (iteration - config.warmup_batches) % config.dcn_every == 0,
             lambda st: train_dcn(st, operator),
             lambda st: (st, idle),
             state,
@@ -286,7 +315,7 @@ def make_train(
         policy_loss = -jnp.mean(jnp.minimum(ratio * adv, clipped * adv))
         v, v_shaped = values(params, normalizer, batch["obs"])
         value_loss = 0.5 * jnp.mean((batch["target"] - v) ** 2)
-        if use_shaping and config.shaped_critic:
+        if separate_critic:
             value_loss = value_loss + 0.5 * jnp.mean((batch["shaped_target"] - v_shaped) ** 2)
         entropy = jnp.mean(dist.entropy(logits, key))
         total = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
@@ -314,23 +343,20 @@ def make_train(
         return ts.replace(params=params, opt_state=opt_state), jax.tree.map(jnp.mean, info)
 
     # ---- one iteration ------------------------------------------------------------------
-    def iteration(ts: TrainState, index):
-        key, k_roll, k_ppo = jax.random.split(ts.key, 3)
-        ts = ts.replace(key=key)
-        ts, traj, episodes = rollout(ts, k_roll)
-        if config.normalize_observations:
-            ts = ts.replace(normalizer=running_statistics.update(ts.normalizer, traj.obs))
+    def learn(ts: TrainState, traj: Rollout, index, k_ppo):
+        """Steps 2–6 on one batch; returns the new state and the iteration's statistics."""
+        # Values, the graph's inputs and the PPO update all use the normaliser that acted in the
+        # rollout, so the importance ratio starts at exactly 1; the statistics absorb the batch after.
+        normalizer = ts.normalizer
         reward = traj.reward * config.reward_scale
-        v, v_shaped = values(ts.params, ts.normalizer, traj.obs)
-        v_next, v_shaped_next = values(ts.params, ts.normalizer, traj.next_obs)
+        v, v_shaped = values(ts.params, normalizer, traj.obs)
+        v_next, v_shaped_next = values(ts.params, normalizer, traj.next_obs)
         advantages, targets = gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, config.gae_lambda)
-        stats = {name: jnp.zeros(()) for name in METRIC_NAMES}
+        stats = {name: jnp.zeros(()) for name in LEARN_METRICS}
         if use_shaping:
-            shaping_state, F, shaping_stats = update_shaping(ts.shaping, traj, ts.normalizer, index)
+            shaping_state, F, shaping_stats = update_shaping(ts.shaping, traj, normalizer, index)
             ts = ts.replace(shaping=shaping_state)
             stats.update(shaping_stats, shaping_mean=jnp.mean(F), shaping_std=jnp.std(F))
-            if not config.shaped_critic:
-                v_shaped, v_shaped_next = v, v_next
             shaped_adv, shaped_targets = gae(
                 reward + F, v_shaped, v_shaped_next, traj.terminated, traj.done, config.gamma, config.gae_lambda
             )
@@ -344,13 +370,29 @@ def make_train(
             "advantage": flat(advantage), "target": flat(targets), "shaped_target": flat(shaped_targets),
         }
         ts, ppo_info = ppo_update(ts, batch, k_ppo)
+        stats.update(ppo_info)
+        return ts, stats
+
+    def warm_up(ts: TrainState, traj: Rollout, index, k_ppo):
+        """The first batch only primes the observation statistics (no update trains on raw
+        observations); it counts towards the budget."""
+        return ts, {name: jnp.zeros(()) for name in LEARN_METRICS}
+
+    def iteration(ts: TrainState, index):
+        key, k_roll, k_ppo = jax.random.split(ts.key, 3)
+        ts = ts.replace(key=key)
+        ts, traj, episodes, return_sum = rollout(ts, k_roll)
+        # `index` comes from the scan, not from the (vmapped) state: the cond stays a branch.
+        ts, stats = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, index, k_ppo)
+        if config.normalize_observations:
+            ts = ts.replace(normalizer=running_statistics.update(ts.normalizer, traj.obs))
         stats.update(
-            ppo_info,
             iteration=index.astype(jnp.float32),
             env_steps=ts.env_steps.astype(jnp.float32),
             true_return=ts.last_true_return,
             delayed_return=ts.last_delayed_return,
             episodes=episodes,
+            true_return_sum=return_sum,
             reward_mean=jnp.mean(traj.reward),
         )
         if progress is not None:

@@ -91,9 +91,10 @@ def results_table(records: list[dict]) -> str:
             if not runs:
                 row += ["–", "–"]
                 continue
-            finals = np.array([r["final_return"] for r in runs])
-            row += [_cell(finals, "mean"), _cell(finals, "iqm")]
-            seeds.add(len(runs))
+            finals = np.array([r["final_return"] for r in runs], np.float64)
+            finals = finals[np.isfinite(finals)]  # a seed that finished no episode has no return
+            row += [_cell(finals, "mean"), _cell(finals, "iqm")] if finals.size else ["–", "–"]
+            seeds.add(finals.size)
             budget.add(runs[0]["env_steps"][-1])
         row += ["/".join(map(str, sorted(seeds))), "/".join(f"{int(b):,}" for b in sorted(budget))]
         lines.append("| " + " | ".join(row) + " |")

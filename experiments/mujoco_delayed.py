@@ -76,6 +76,7 @@ class Progress:
         self.start = None
         self.steps = 0.0
         self.returns: dict[int, float] = {}
+        self.wall_time: dict[int, float] = {}  # seconds from the run's start to each iteration's end
 
     def __call__(self, metrics):
         if self.start is None:  # the first callback marks the end of compilation
@@ -85,6 +86,8 @@ class Progress:
         if np.isfinite(ret):
             self.returns[int(metrics["iteration"])] = ret
         elapsed = time.perf_counter() - self.start
+        iteration = int(metrics["iteration"])
+        self.wall_time[iteration] = max(self.wall_time.get(iteration, 0.0), elapsed)
         self.bar.update(1)
         if self.bar.n % 10 == 0:
             last = self.returns.get(max(self.returns), float("nan")) if self.returns else float("nan")
@@ -97,27 +100,34 @@ class Progress:
 def train_seeds(cfg: config_lib.TrainConfig, seeds: list[int], progress: bool, label: str):
     """Train all ``seeds`` of one config in one program; returns metrics and timings."""
     tracker = Progress(cfg.num_iterations * len(seeds), cfg.batch_size, label, progress)
-    train = jax.jit(jax.vmap(ppo.make_train(cfg, progress=tracker if progress else None)))
+    train = jax.jit(jax.vmap(ppo.make_train(cfg, progress=tracker)))
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     t0 = time.perf_counter()
     compiled = train.lower(keys).compile()
     compile_s = time.perf_counter() - t0
     tracker.bar.reset()  # the bar's clock starts with the run, not with compilation
-    t0 = time.perf_counter()
+    t0 = tracker.start = time.perf_counter()
     _, metrics = compiled(keys)
     metrics = jax.tree.map(np.asarray, jax.block_until_ready(metrics))
     run_s = time.perf_counter() - t0
     tracker.close()
     memory = jax.devices()[0].memory_stats() or {}
+    metrics["wall_time_s"] = np.array([[tracker.wall_time.get(i, np.nan) for i in range(cfg.num_iterations)]] * len(seeds))
     return metrics, {"compile_s": compile_s, "run_s": run_s,
                      "steps_per_s": len(seeds) * cfg.num_iterations * cfg.batch_size / run_s,
                      "peak_device_bytes": memory.get("peak_bytes_in_use")}
 
 
-def final_return(true_returns: np.ndarray) -> float:
-    """Mean, over the last 10% of iterations, of the mean return of the episodes completed."""
-    tail = true_returns[-max(1, len(true_returns) // 10):]
-    return float(np.nanmean(tail)) if np.isfinite(tail).any() else float("nan")
+def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
+    """Mean true return of the training episodes that ended in the last 10% of iterations
+    (or, if none did, in the last iteration in which any did); NaN if no episode ever ended."""
+    k = max(1, len(episodes) // 10)
+    if episodes[-k:].sum() == 0:
+        ended = np.flatnonzero(episodes)
+        if ended.size == 0:
+            return float("nan")
+        k = len(episodes) - ended[-1]
+    return float(return_sums[-k:].sum() / episodes[-k:].sum())
 
 
 def main(args: Args) -> Path:
@@ -148,7 +158,7 @@ def main(args: Args) -> Path:
             per_seed = {k: v[i] for k, v in metrics.items()}
             batch.append({
                 "env": env, "method": method, "seed": seed, "budget": cfg.total_steps,
-                "final_return": final_return(per_seed["true_return"]),
+                "final_return": final_return(per_seed["true_return_sum"], per_seed["episodes"]),
                 "true_returns": per_seed["true_return"], "delayed_returns": per_seed["delayed_return"],
                 "env_steps": per_seed["env_steps"],
                 "metrics": {k: v for k, v in per_seed.items() if k not in ("true_return", "delayed_return", "env_steps")},

@@ -101,3 +101,31 @@ def test_make_env_study_names_and_sizes():
     assert envs.MUJOCO_ENVS["swimmer"] == "generalized"
     env = envs.make_env("fast", delay=4, episode_length=8)
     assert envs.observation_size(env) == 2 and env.action_size == 1
+
+
+class RandomStart(Countdown):
+    """Countdown whose reset draws a random start time, to see which start states episodes get."""
+
+    def reset(self, rng):
+        start = jax.random.randint(rng, (), 0, 1000).astype(jnp.float32)
+        return super().reset(rng).replace(obs=jnp.full(1, start))
+
+
+def test_refreshed_reset_states_differ_between_batches():
+    env = envs.training_env(delayed(RandomStart(terminate_at=10_000), delay=1, episode_length=2), num_envs=4)
+
+    @jax.jit
+    def two_batches(key):
+        k0, k1, k2 = jax.random.split(key, 3)
+        state = env.reset(k0)
+        starts = []
+        for k in (k1, k2):
+            state = envs.refresh_reset_states(env, state, k)
+            for _ in range(2):  # one whole episode: it ends and restarts from first_obs
+                state = env.step(state, jnp.zeros((4, 1)))
+            starts.append(state.obs[:, 0])
+        return state, starts
+
+    _, (first, second) = two_batches(jax.random.PRNGKey(0))
+    assert len(set(np.asarray(first).tolist())) == 4  # each env its own start
+    assert not np.array_equal(first, second)  # and new ones for the next batch

@@ -25,7 +25,7 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
     )
     for r in records:
         assert r["budget"] == 8192 and r["env_steps"][-1] == 8192
-        assert len(r["true_returns"]) == len(r["env_steps"]) == 8
+        assert len(r["true_returns"]) == len(r["env_steps"]) == 8  # 8 batches, the first a warm-up
         assert r["final_return"] == pytest.approx(r["final_return"])  # finite
         assert r["config"]["shaping"] == r["method"] and r["config"]["delay"] == 20
         assert r["timing"]["compile_s"] > 0 and r["timing"]["steps_per_s"] > 0
