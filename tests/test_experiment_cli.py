@@ -7,6 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from dcnjax.config import preset
+
+BATCHES = 8
+BUDGET = BATCHES * preset("cpu").batch_size  # the default preset's batch, eight times
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "mujoco_delayed.py"
 
@@ -17,22 +22,22 @@ def run_cli(*args, timeout=900):
 
 def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path):
     out = tmp_path / "study"
-    proc = run_cli("--total-steps", "8192", "--seeds", "2", "--out", str(out), "--no-progress")
+    proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--out", str(out), "--no-progress")
     assert proc.returncode == 0, proc.stderr[-3000:]
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert sorted((r["env"], r["method"], r["seed"]) for r in records) == sorted(
         ("hopper", m, s) for m in ("none", "gcn", "dcn") for s in (100, 101)
     )
     for r in records:
-        assert r["budget"] == 8192 and r["env_steps"][-1] == 8192
-        assert len(r["true_returns"]) == len(r["env_steps"]) == 8  # 8 batches, the first a warm-up
+        assert r["budget"] == BUDGET and r["env_steps"][-1] == BUDGET
+        assert len(r["true_returns"]) == len(r["env_steps"]) == BATCHES  # the first a warm-up
         assert r["final_return"] == pytest.approx(r["final_return"])  # finite
         assert r["config"]["shaping"] == r["method"] and r["config"]["delay"] == 20
         assert r["timing"]["compile_s"] > 0 and r["timing"]["steps_per_s"] > 0
         assert r["versions"]["jax"] and r["device"].startswith("cpu")
         assert "mujoco_delayed.py" in r["command"]
     table = (out / "table.md").read_text()
-    for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", "8,192"):
+    for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", f"{BUDGET:,}"):
         assert word in table
     assert table.count("[") >= 6  # a CI for each cell
     assert proc.stdout.count("| hopper |") == 1  # the table is printed
@@ -41,7 +46,7 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
 
     # Rerunning into the same folder is refused, and nothing is overwritten.
     before = (out / "results.jsonl").read_bytes()
-    again = run_cli("--total-steps", "8192", "--seeds", "1", "--out", str(out))
+    again = run_cli("--total-steps", str(BUDGET), "--seeds", "1", "--out", str(out))
     assert again.returncode != 0 and "already holds results" in again.stderr
     assert (out / "results.jsonl").read_bytes() == before
 
