@@ -1,0 +1,191 @@
+"""Benchmark: PageRank + digraph operator M_d + the DCN's forward/backward, dense, by graph size.
+
+    python benchmarks/operator.py                       # sizes 256 1024 2048 on CPU
+    python benchmarks/operator.py --sizes 256 1024 4096 16384   # on a GPU
+
+For each n: PageRank cold start and warm start (after a few more transitions) — milliseconds
+and iterations — the operator built from ξ, and one forward+backward of the eq.-13 network with
+the eqs.-14–16 loss. The memory-bandwidth floor of the power iteration (each iteration reads
+the n×n matrix once) uses the device's copy bandwidth measured in the same run. On CPU it also
+times networkx's PageRank (scipy-backed) and scipy's sparse direct solve on the same graphs at
+equal tolerance. Prints a table and appends it to benchmarks/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+import dcnjax
+from dcnjax import report
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """PageRank / M_d / DCN benchmark."""
+
+    sizes: tuple[int, ...] = (256, 1024, 2048)
+    mu: float = 0.01
+    tol: float = 1e-6
+    """L1 tolerance of the power iteration (networkx gets tol / n: its criterion is n·tol)."""
+    graphs: tuple[str, ...] = ("expander", "chain")
+    """Graph families: expander (8 random successors a node: mixes in a few PageRank steps) and
+    chain (a trajectory-like path, heavy self-loops, 1 random edge a node: mixes slowly, near
+    the (1 − μ)^k worst case)."""
+    repeats: int = 5
+    baselines: bool = True
+    """Also time networkx and scipy on the CPU (skipped above 8192 nodes)."""
+    record: bool = True
+    """Append the table to benchmarks/RESULTS.md."""
+
+
+def transition_graph(n: int, family: str, seed: int = 0) -> np.ndarray:
+    """Transition counts of a random directed graph of the given family (see ``Args.graphs``)."""
+    rng = np.random.default_rng(seed)
+    A = np.zeros((n, n), np.float32)
+    if family == "expander":
+        A[np.arange(n - 1), np.arange(1, n)] = 5.0
+        rows = np.repeat(np.arange(n), 8)
+        A[rows, rng.integers(0, n, rows.size)] += rng.integers(1, 10, rows.size)
+    elif family == "chain":
+        A[np.arange(n), np.arange(n)] = 50.0
+        A[np.arange(n - 1), np.arange(1, n)] = 50.0
+        A[np.arange(n), rng.integers(0, n, n)] += 1.0
+    else:
+        raise ValueError(f"unknown graph family {family!r}; valid: expander, chain")
+    return A
+
+
+def timed(fn, *args, repeats: int):
+    """Median wall time in ms of ``fn(*args)`` (compiled and warmed up first), and its result."""
+    out = jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times)), out
+
+
+def copy_bandwidth(repeats: int) -> float:
+    """Bytes per second read + written by an elementwise pass over 256 MiB."""
+    x = jnp.ones((64 * 2**20,), jnp.float32)
+    f = jax.jit(lambda v: v * 1.0001 + 1.0)
+    ms, _ = timed(f, x, repeats=repeats)
+    return 2 * x.nbytes / (ms / 1e3)
+
+
+def baseline_times(A: np.ndarray, mu: float, tol: float, repeats: int) -> tuple[float, float]:
+    import networkx as nx
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+
+    n = A.shape[0]
+    A_loop = A + np.eye(n, dtype=A.dtype)
+    G = nx.from_numpy_array(A_loop, create_using=nx.DiGraph)
+
+    def nx_run():
+        return nx.pagerank(G, alpha=1 - mu, tol=tol / n, max_iter=100_000)
+
+    P = sparse.csr_matrix(A_loop / A_loop.sum(axis=1, keepdims=True))
+    system = (sparse.identity(n, format="csc") - (1 - mu) * P.T.tocsc()).tocsc()
+    rhs = np.full(n, mu / n)
+
+    def scipy_run():
+        return spsolve(system, rhs)
+
+    out = []
+    for fn in (nx_run, scipy_run):
+        fn()
+        times = []
+        for _ in range(max(1, repeats // 2)):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        out.append(1e3 * float(np.median(times)))
+    return out[0], out[1]
+
+
+def main(args: Args) -> None:
+    for n in args.sizes:
+        dcnjax.validation.check_positive_int("size", n)
+    info = report.environment_info()
+    on_cpu = jax.devices()[0].platform == "cpu"
+    bandwidth = copy_bandwidth(args.repeats)
+    print(f"device {info['device']}, jax {info['versions']['jax']}, copy bandwidth {bandwidth / 1e9:.1f} GB/s")
+
+    pagerank = jax.jit(lambda P, init: dcnjax.pagerank(P, args.mu, tol=args.tol, init=init, max_iters=100_000))
+    build = jax.jit(dcnjax.symmetrized_operator)
+    model = dcnjax.DCN()
+
+    def loss(params, M, X, labels, mask, W):
+        return dcnjax.dcn_loss(model.apply(params, M, X), labels, mask, W).total
+
+    fwd_bwd = jax.jit(jax.value_and_grad(loss))
+    rows = []
+    for family, n in ((f, n) for f in args.graphs for n in args.sizes):
+        A = transition_graph(n, family)
+        A_next = A.copy()
+        idx = np.arange(0, n, 97)
+        A_next[idx, (idx + 3) % n] += 1.0  # the graph a few transitions later
+        P = dcnjax.random_walk_with_self_loops(jnp.asarray(A))
+        P_next = dcnjax.random_walk_with_self_loops(jnp.asarray(A_next))
+        uniform = jnp.full((n,), 1.0 / n)
+        cold_ms, cold = timed(pagerank, P_next, uniform, repeats=args.repeats)
+        prev = pagerank(P, uniform)
+        warm_ms, warm = timed(pagerank, P_next, prev.pi, repeats=args.repeats)
+        build_ms, M = timed(build, P_next, warm.pi, repeats=args.repeats)
+        X = jax.random.normal(jax.random.key(0), (n, 17))
+        params = model.init(jax.random.key(1), M, X)
+        labels = jax.random.uniform(jax.random.key(2), (n,))
+        mask = jnp.arange(n) % 10 == 0
+        W = jnp.asarray(A_next / A_next.sum())
+        dcn_ms, _ = timed(fwd_bwd, params, M, X, labels, mask, W, repeats=args.repeats)
+        floor_ms = lambda its: 1e3 * int(its) * n * n * 4 / bandwidth
+        row = {
+            "graph": family, "n": n, "cold_ms": cold_ms, "cold_iters": int(cold.iterations), "cold_floor": cold_ms / floor_ms(cold.iterations),
+            "warm_ms": warm_ms, "warm_iters": int(warm.iterations), "warm_floor": warm_ms / floor_ms(warm.iterations),
+            "build_ms": build_ms, "dcn_ms": dcn_ms, "nx_ms": None, "scipy_ms": None,
+        }
+        if args.baselines and on_cpu and n <= 8192:
+            row["nx_ms"], row["scipy_ms"] = baseline_times(A_next, args.mu, args.tol, args.repeats)
+        rows.append(row)
+        print(row, flush=True)
+
+    fmt = lambda v, spec: "–" if v is None else format(v, spec)
+    lines = [
+        "| graph | n | PageRank cold ms (iters, × floor) | warm ms (iters, × floor) | M_d build ms | DCN fwd+bwd ms | networkx ms | scipy spsolve ms |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['graph']} | {r['n']} | {r['cold_ms']:.2f} ({r['cold_iters']}, {r['cold_floor']:.1f}×) "
+            f"| {r['warm_ms']:.3f} ({r['warm_iters']}, {r['warm_floor']:.1f}×) | {r['build_ms']:.3f} "
+            f"| {r['dcn_ms']:.3f} | {fmt(r['nx_ms'], '.1f')} | {fmt(r['scipy_ms'], '.1f')} |"
+        )
+    table = "\n".join(lines)
+    print(table)
+    if args.record:
+        header = (
+            f"\n## operator.py — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
+            f"Command: `python {' '.join(sys.argv)}`  \n"
+            f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
+            f"jaxlib {info['versions']['jaxlib']}; μ = {args.mu}, tol = {args.tol}; "
+            f"copy bandwidth {bandwidth / 1e9:.1f} GB/s (read + write). Median of {args.repeats}. "
+            "× floor = time / (iterations · n² · 4 B / copy bandwidth).\n\n"
+        )
+        with open(RESULTS, "a", encoding="utf-8") as f:
+            f.write(header + table + "\n")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
