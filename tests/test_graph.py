@@ -1,7 +1,6 @@
 """The transition-graph pytree: assignment, accumulation, trajectory mode, labels, jit/vmap."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

@@ -1,12 +1,10 @@
 """Potential-based shaping (eqs. 7–9): telescoping, termination, and policy invariance."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import dcnjax
-from conftest import float64
 
 S, A_, GAMMA = 7, 3, 0.9
 TERMINAL = S - 1
