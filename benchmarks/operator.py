@@ -77,8 +77,9 @@ def timed(fn, *args, repeats: int):
 
 
 def copy_bandwidth(repeats: int) -> float:
-    """Bytes per second read + written by an elementwise pass over 256 MiB."""
-    x = jnp.ones((64 * 2**20,), jnp.float32)
+    """Bytes per second read + written by an elementwise pass over 1 GiB (large enough that
+    dispatch overhead does not count)."""
+    x = jnp.ones((256 * 2**20,), jnp.float32)
     f = jax.jit(lambda v: v * 1.0001 + 1.0)
     ms, _ = timed(f, x, repeats=repeats)
     return 2 * x.nbytes / (ms / 1e3)

@@ -1,0 +1,108 @@
+"""Benchmark: env steps/s of the fused training program for shaping = none, gcn, dcn.
+
+    python benchmarks/train_throughput.py                                  # CPU, small
+    python benchmarks/train_throughput.py --preset brax --env halfcheetah --seeds 8   # one GPU
+
+Same env, batch and budget for every method, measured in one run: compile time (reported
+apart), run time, env steps/s and peak device memory; then the shaping overhead (dcn / none
+steps/s) and the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the
+same number of sequential single-seed runs (aggregate steps/s ratio; the sequential time is
+the single-seed run's time times ``--seeds``). Prints a table and appends it to
+benchmarks/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import tyro
+
+from dcnjax import config as config_lib
+from dcnjax import ppo, report
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Fused-loop throughput benchmark."""
+
+    env: str = "hopper"
+    preset: str = "cpu"
+    num_envs: int | None = None
+    """Parallel environments (default: the preset's)."""
+    iterations: int = 10
+    """Iterations (batches) per run, the warm-up included."""
+    seeds: int = 4
+    """Seeds of the vmapped run (and sequential runs it is compared with)."""
+    record: bool = True
+    """Append the table to benchmarks/RESULTS.md."""
+
+
+def measure(cfg: config_lib.TrainConfig, seeds: int) -> dict:
+    train = ppo.make_train(cfg)
+    if seeds > 1:
+        train = jax.vmap(train)
+        keys = jnp.stack([jax.random.PRNGKey(s) for s in range(seeds)])
+    else:
+        keys = jax.random.PRNGKey(0)
+    t0 = time.perf_counter()
+    compiled = jax.jit(train).lower(keys).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(keys))
+    run_s = time.perf_counter() - t0
+    memory = jax.devices()[0].memory_stats() or {}
+    return {
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
+        "peak_gib": memory.get("peak_bytes_in_use", 0) / 2**30 or None,
+    }
+
+
+def main(args: Args) -> None:
+    base = config_lib.preset(args.preset, env=args.env)
+    if args.num_envs is not None:
+        base = dataclasses.replace(base, num_envs=args.num_envs)
+    base = dataclasses.replace(base, total_steps=args.iterations * base.batch_size)
+    info = report.environment_info()
+    print(f"device {info['device']}, jax {info['versions']['jax']}; {args.env}, {base.num_envs} envs × "
+          f"{base.unroll_length} steps, {base.num_iterations} iterations")
+    rows = {}
+    for method in ("none", "gcn", "dcn"):
+        rows[method] = measure(dataclasses.replace(base, shaping=method), 1)
+        print(method, rows[method], flush=True)
+    vmapped = measure(dataclasses.replace(base, shaping="dcn"), args.seeds)
+    print(f"dcn × {args.seeds} vmapped", vmapped, flush=True)
+
+    fmt = lambda v: "–" if v is None else f"{v:.2f}"
+    lines = ["| run | compile s | run s | env steps/s | peak device GiB |", "|---|---|---|---|---|"]
+    for name, r in [*rows.items(), (f"dcn, {args.seeds} seeds vmapped", vmapped)]:
+        lines.append(f"| {name} | {r['compile_s']:.1f} | {r['run_s']:.2f} | {r['steps_per_s']:,.0f} | {fmt(r['peak_gib'])} |")
+    overhead = rows["dcn"]["steps_per_s"] / rows["none"]["steps_per_s"]
+    gain = vmapped["steps_per_s"] / rows["dcn"]["steps_per_s"]
+    lines.append("")
+    lines.append(f"dcn / none steps/s: **{overhead:.2f}**; gcn / none: {rows['gcn']['steps_per_s'] / rows['none']['steps_per_s']:.2f}; "
+                 f"{args.seeds} vmapped dcn seeds over {args.seeds} sequential runs (aggregate steps/s): **{gain:.2f}×**")
+    table = "\n".join(lines)
+    print(table)
+    if args.record:
+        header = (
+            f"\n## train_throughput.py — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
+            f"Command: `python {' '.join(sys.argv)}`  \n"
+            f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
+            f"jaxlib {info['versions']['jaxlib']}; {args.env}, preset {args.preset}, {base.num_envs} envs × "
+            f"{base.unroll_length} steps, {base.num_iterations} iterations (one a warm-up), one run each.\n\n"
+        )
+        with open(RESULTS, "a", encoding="utf-8") as f:
+            f.write(header + table + "\n")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
