@@ -127,7 +127,7 @@ def plot_curves(records: list[dict], path: Path) -> None:
             start = int(np.argmax(valid))
             x, y = x[start:], y[:, start:]
             est = stats.bootstrap(y, "mean", resamples=1000)
-            ax.plot(x, est.value, label=f"{METHOD_NAMES[m]} (n={len(runs)})")
+            ax.plot(x, est.value, marker="o" if len(x) < 20 else None, label=f"{METHOD_NAMES[m]} (n={len(runs)})")
             ax.fill_between(x, est.low, est.high, alpha=0.25)
         ax.set_title(f"{env} (delayed reward)")
         ax.set_xlabel("environment steps")
