@@ -14,7 +14,6 @@ equal tolerance. Prints a table and appends it to benchmarks/RESULTS.md.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -176,16 +175,12 @@ def main(args: Args) -> None:
     table = "\n".join(lines)
     print(table)
     if args.record:
-        header = (
-            f"\n## operator.py — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
-            f"Command: `python {' '.join(sys.argv)}`  \n"
-            f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
-            f"jaxlib {info['versions']['jaxlib']}; μ = {args.mu}, tol = {args.tol}; "
-            f"copy bandwidth {bandwidth / 1e9:.1f} GB/s (read + write). Median of {args.repeats}. "
-            "× floor = time / (iterations · n² · 4 B / copy bandwidth).\n\n"
+        report.append_benchmark(
+            RESULTS, "operator.py",
+            f"μ = {args.mu}, tol = {args.tol}; copy bandwidth {bandwidth / 1e9:.1f} GB/s (read + write). "
+            f"Median of {args.repeats}. × floor = time / (iterations · n² · 4 B / copy bandwidth).",
+            table,
         )
-        with open(RESULTS, "a", encoding="utf-8") as f:
-            f.write(header + table + "\n")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ benchmarks/RESULTS.md.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -93,15 +92,12 @@ def main(args: Args) -> None:
     table = "\n".join(lines)
     print(table)
     if args.record:
-        header = (
-            f"\n## train_throughput.py — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
-            f"Command: `python {' '.join(sys.argv)}`  \n"
-            f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
-            f"jaxlib {info['versions']['jaxlib']}; {args.env}, preset {args.preset}, {base.num_envs} envs × "
-            f"{base.unroll_length} steps, {base.num_iterations} iterations (one a warm-up), one run each.\n\n"
+        report.append_benchmark(
+            RESULTS, "train_throughput.py",
+            f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
+            f"{base.num_iterations} iterations (one a warm-up), one run each.",
+            table,
         )
-        with open(RESULTS, "a", encoding="utf-8") as f:
-            f.write(header + table + "\n")
 
 
 if __name__ == "__main__":

@@ -39,6 +39,23 @@ def environment_info() -> dict:
     }
 
 
+def append_benchmark(path: Path, script: str, details: str, table: str) -> None:
+    """Append a benchmark's table to ``path`` under a heading naming the script, the time, the
+    exact command, the device and the JAX versions (``details`` adds the run's settings)."""
+    import sys
+    import time
+
+    info = environment_info()
+    header = (
+        f"\n## {script} — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
+        f"Command: `python {' '.join(sys.argv)}`  \n"
+        f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
+        f"jaxlib {info['versions']['jaxlib']}; {details}\n\n"
+    )
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(header + table + "\n")
+
+
 def append_records(path: Path, records: Iterable[dict]) -> None:
     """Append JSON lines to ``path`` and flush them to disk (never truncates)."""
     with open(path, "a", encoding="utf-8") as f:
