@@ -98,8 +98,7 @@ class Rollout:
     next_obs: jax.Array  # the true successor (terminal observation at episode ends)
     raw_action: jax.Array  # pre-tanh action, what the log-probability is of
     log_prob: jax.Array
-    reward: jax.Array  # the delayed reward the agent sees
-    true_reward: jax.Array
+    reward: jax.Array  # the delayed reward the agent sees (true returns are tallied in the rollout)
     terminated: jax.Array
     done: jax.Array  # terminated or truncated
 
@@ -244,7 +243,6 @@ def make_train(
                 raw_action=raw,
                 log_prob=log_prob,
                 reward=next_state.reward,
-                true_reward=true_r,
                 terminated=done * (1 - truncated),
                 done=done,
             )
