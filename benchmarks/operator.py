@@ -6,9 +6,13 @@
 For each n: PageRank cold start and warm start (after a few more transitions) — milliseconds
 and iterations — the operator built from ξ, and one forward+backward of the eq.-13 network with
 the eqs.-14–16 loss. The memory-bandwidth floor of the power iteration (each iteration reads
-the n×n matrix once) uses the device's copy bandwidth measured in the same run. On CPU it also
-times networkx's PageRank (scipy-backed) and scipy's sparse direct solve on the same graphs at
-equal tolerance. Prints a table and appends it to benchmarks/RESULTS.md.
+the n×n matrix once) uses the device's bandwidth measured in the same run: the faster of an
+elementwise copy and a read-only reduction over 1 GiB, so the floor is the tightest the card
+showed. The warm start is timed twice, testing convergence every step (``check_every=1``) and
+every ``--check-every`` steps, and once more on the sparse path (the same P as a BCOO edge
+list; on GPU with jax's generic lowering and with cuSPARSE). On CPU it also times networkx's
+PageRank (scipy-backed) and scipy's sparse direct solve on the same graphs at equal tolerance.
+Prints a table and appends it to benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
+from jax.experimental import sparse
 
 import dcnjax
 from dcnjax import report
@@ -40,6 +45,8 @@ class Args:
     """Graph families: expander (8 random successors a node: mixes in a few PageRank steps) and
     chain (a trajectory-like path, heavy self-loops, 1 random edge a node: mixes slowly, near
     the (1 − μ)^k worst case)."""
+    check_every: int = 8
+    """Power steps per convergence test (the library default)."""
     repeats: int = 5
     baselines: bool = True
     """Also time networkx and scipy on the CPU (skipped above 8192 nodes)."""
@@ -75,13 +82,25 @@ def timed(fn, *args, repeats: int):
     return 1e3 * float(np.median(times)), out
 
 
-def copy_bandwidth(repeats: int) -> float:
-    """Bytes per second read + written by an elementwise pass over 1 GiB (large enough that
-    dispatch overhead does not count)."""
+def bandwidths(repeats: int) -> tuple[float, float]:
+    """Bytes per second moved by an elementwise copy (read + write) and by a read-only sum, each
+    over 1 GiB (large enough that dispatch overhead does not count)."""
     x = jnp.ones((256 * 2**20,), jnp.float32)
-    f = jax.jit(lambda v: v * 1.0001 + 1.0)
-    ms, _ = timed(f, x, repeats=repeats)
-    return 2 * x.nbytes / (ms / 1e3)
+    copy_ms, _ = timed(jax.jit(lambda v: v * 1.0001 + 1.0), x, repeats=repeats)
+    read_ms, _ = timed(jax.jit(jnp.sum), x, repeats=repeats)
+    return 2 * x.nbytes / (copy_ms / 1e3), x.nbytes / (read_ms / 1e3)
+
+
+def compiled_sparse_pagerank(S, init, mu: float, tol: float, check_every: int, cusparse: bool):
+    """PageRank of a BCOO matrix, compiled ahead of time with or without jax's cuSPARSE
+    lowering (the flag is read when lowering, so each variant gets its own executable)."""
+    fn = jax.jit(lambda S, init: dcnjax.pagerank(S, mu, tol=tol, init=init, max_iters=100_000, check_every=check_every))
+    previous = jax.config.jax_bcoo_cusparse_lowering
+    jax.config.update("jax_bcoo_cusparse_lowering", cusparse)
+    try:
+        return fn.lower(S, init).compile()
+    finally:
+        jax.config.update("jax_bcoo_cusparse_lowering", previous)
 
 
 def baseline_times(A: np.ndarray, mu: float, tol: float, repeats: int) -> tuple[float, float]:
@@ -120,10 +139,16 @@ def main(args: Args) -> None:
         dcnjax.validation.check_positive_int("size", n)
     info = report.environment_info()
     on_cpu = jax.devices()[0].platform == "cpu"
-    bandwidth = copy_bandwidth(args.repeats)
-    print(f"device {info['device']}, jax {info['versions']['jax']}, copy bandwidth {bandwidth / 1e9:.1f} GB/s")
+    copy_bw, read_bw = bandwidths(args.repeats)
+    bandwidth = max(copy_bw, read_bw)
+    print(f"device {info['device']}, jax {info['versions']['jax']}, "
+          f"copy {copy_bw / 1e9:.1f} GB/s, read {read_bw / 1e9:.1f} GB/s")
 
-    pagerank = jax.jit(lambda P, init: dcnjax.pagerank(P, args.mu, tol=args.tol, init=init, max_iters=100_000))
+    def pagerank_fn(check_every):
+        return jax.jit(lambda P, init: dcnjax.pagerank(P, args.mu, tol=args.tol, init=init, max_iters=100_000, check_every=check_every))
+
+    pagerank, pagerank_each = pagerank_fn(args.check_every), pagerank_fn(1)
+    sparse_variants = (False, True) if not on_cpu else (False,)
     build = jax.jit(dcnjax.symmetrized_operator)
     model = dcnjax.DCN()
 
@@ -143,6 +168,14 @@ def main(args: Args) -> None:
         cold_ms, cold = timed(pagerank, P_next, uniform, repeats=args.repeats)
         prev = pagerank(P, uniform)
         warm_ms, warm = timed(pagerank, P_next, prev.pi, repeats=args.repeats)
+        each_ms, each = timed(pagerank_each, P_next, prev.pi, repeats=args.repeats)
+        S_next = sparse.BCOO.fromdense(P_next)
+        sparse_ms = []
+        for cusparse in sparse_variants:
+            fn = compiled_sparse_pagerank(S_next, prev.pi, args.mu, args.tol, args.check_every, cusparse)
+            ms, out = timed(fn, S_next, prev.pi, repeats=args.repeats)
+            sparse_ms.append(ms)
+            assert float(jnp.abs(out.pi - warm.pi).sum()) < 10 * args.tol * (1 - args.mu) / args.mu
         build_ms, M = timed(build, P_next, warm.pi, repeats=args.repeats)
         X = jax.random.normal(jax.random.key(0), (n, 17))
         params = model.init(jax.random.key(1), M, X)
@@ -154,6 +187,8 @@ def main(args: Args) -> None:
         row = {
             "graph": family, "n": n, "cold_ms": cold_ms, "cold_iters": int(cold.iterations), "cold_floor": cold_ms / floor_ms(cold.iterations),
             "warm_ms": warm_ms, "warm_iters": int(warm.iterations), "warm_floor": warm_ms / floor_ms(warm.iterations),
+            "each_ms": each_ms, "each_iters": int(each.iterations), "edges": int(S_next.nse),
+            "sparse_ms": sparse_ms,
             "build_ms": build_ms, "dcn_ms": dcn_ms, "nx_ms": None, "scipy_ms": None,
         }
         if args.baselines and on_cpu and n <= 8192:
@@ -162,23 +197,28 @@ def main(args: Args) -> None:
         print(row, flush=True)
 
     fmt = lambda v, spec: "–" if v is None else format(v, spec)
+    sparse_header = "generic / cuSPARSE" if len(sparse_variants) == 2 else "generic lowering"
     lines = [
-        "| graph | n | PageRank cold ms (iters, × floor) | warm ms (iters, × floor) | M_d build ms | DCN fwd+bwd ms | networkx ms | scipy spsolve ms |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| graph | n | edges | PageRank cold ms (iters, × floor) | warm ms (iters, × floor) "
+        f"| warm ms, check every step (iters) | sparse warm ms ({sparse_header}) "
+        f"| M_d build ms | DCN fwd+bwd ms | networkx ms | scipy spsolve ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['graph']} | {r['n']} | {r['cold_ms']:.2f} ({r['cold_iters']}, {r['cold_floor']:.1f}×) "
-            f"| {r['warm_ms']:.3f} ({r['warm_iters']}, {r['warm_floor']:.1f}×) | {r['build_ms']:.3f} "
-            f"| {r['dcn_ms']:.3f} | {fmt(r['nx_ms'], '.1f')} | {fmt(r['scipy_ms'], '.1f')} |"
+            f"| {r['graph']} | {r['n']} | {r['edges']} | {r['cold_ms']:.2f} ({r['cold_iters']}, {r['cold_floor']:.1f}×) "
+            f"| {r['warm_ms']:.3f} ({r['warm_iters']}, {r['warm_floor']:.1f}×) "
+            f"| {r['each_ms']:.3f} ({r['each_iters']}) | {' / '.join(f'{ms:.3f}' for ms in r['sparse_ms'])} "
+            f"| {r['build_ms']:.3f} | {r['dcn_ms']:.3f} | {fmt(r['nx_ms'], '.1f')} | {fmt(r['scipy_ms'], '.1f')} |"
         )
     table = "\n".join(lines)
     print(table)
     if args.record:
         report.append_benchmark(
             RESULTS, "operator.py",
-            f"μ = {args.mu}, tol = {args.tol}; copy bandwidth {bandwidth / 1e9:.1f} GB/s (read + write). "
-            f"Median of {args.repeats}. × floor = time / (iterations · n² · 4 B / copy bandwidth).",
+            f"μ = {args.mu}, tol = {args.tol}, convergence tested every {args.check_every} steps; "
+            f"bandwidth {copy_bw / 1e9:.1f} GB/s copy (read + write), {read_bw / 1e9:.1f} GB/s read-only sum. "
+            f"Median of {args.repeats}. × floor = time / (iterations · n² · 4 B / the faster of the two).",
             table,
         )
 

@@ -14,15 +14,15 @@ benchmarks/RESULTS.md.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import tyro
 
 from dcnjax import config as config_lib
-from dcnjax import ppo, report
+from dcnjax import compilation, ppo, report
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
@@ -43,22 +43,21 @@ class Args:
     """Append the table to benchmarks/RESULTS.md."""
 
 
-def measure(cfg: config_lib.TrainConfig, seeds: int) -> dict:
+def lower(cfg: config_lib.TrainConfig, seeds: int):
     train = ppo.make_train(cfg)
     if seeds > 1:
-        train = jax.vmap(train)
-        keys = jnp.stack([jax.random.PRNGKey(s) for s in range(seeds)])
-    else:
-        keys = jax.random.PRNGKey(0)
+        return jax.jit(jax.vmap(train)).lower(ppo.seed_keys(range(seeds)))
+    return jax.jit(train).lower(jax.random.PRNGKey(0))
+
+
+def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compiled) -> dict:
+    keys = ppo.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
     t0 = time.perf_counter()
-    compiled = jax.jit(train).lower(keys).compile()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(keys))
+    jax.block_until_ready(program.executable(keys))
     run_s = time.perf_counter() - t0
     memory = jax.devices()[0].memory_stats() or {}
     return {
-        "compile_s": compile_s,
+        "compile_s": program.lower_s + program.compile_s,
         "run_s": run_s,
         "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
         "peak_gib": memory.get("peak_bytes_in_use", 0) / 2**30 or None,
@@ -73,16 +72,19 @@ def main(args: Args) -> None:
     info = report.environment_info()
     print(f"device {info['device']}, jax {info['versions']['jax']}; {args.env}, {base.num_envs} envs × "
           f"{base.unroll_length} steps, {base.num_iterations} iterations")
+    runs = {method: (dataclasses.replace(base, shaping=method), 1) for method in ("none", "gcn", "dcn")}
+    vmapped_name = f"dcn, {args.seeds} seeds vmapped"
+    runs[vmapped_name] = (dataclasses.replace(base, shaping="dcn"), args.seeds)
+    programs = compilation.compile_all({name: functools.partial(lower, *run) for name, run in runs.items()})
     rows = {}
-    for method in ("none", "gcn", "dcn"):
-        rows[method] = measure(dataclasses.replace(base, shaping=method), 1)
-        print(method, rows[method], flush=True)
-    vmapped = measure(dataclasses.replace(base, shaping="dcn"), args.seeds)
-    print(f"dcn × {args.seeds} vmapped", vmapped, flush=True)
+    for name, (cfg, seeds) in runs.items():
+        rows[name] = measure(cfg, seeds, programs[name])
+        print(name, rows[name], flush=True)
+    vmapped = rows[vmapped_name]
 
     fmt = lambda v: "–" if v is None else f"{v:.2f}"
-    lines = ["| run | compile s | run s | env steps/s | peak device GiB |", "|---|---|---|---|---|"]
-    for name, r in [*rows.items(), (f"dcn, {args.seeds} seeds vmapped", vmapped)]:
+    lines = ["| run | lower + compile s | run s | env steps/s | peak device GiB |", "|---|---|---|---|---|"]
+    for name, r in rows.items():
         lines.append(f"| {name} | {r['compile_s']:.1f} | {r['run_s']:.2f} | {r['steps_per_s']:,.0f} | {fmt(r['peak_gib'])} |")
     overhead = rows["dcn"]["steps_per_s"] / rows["none"]["steps_per_s"]
     gain = vmapped["steps_per_s"] / rows["dcn"]["steps_per_s"]
@@ -95,7 +97,8 @@ def main(args: Args) -> None:
         report.append_benchmark(
             RESULTS, "train_throughput.py",
             f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
-            f"{base.num_iterations} iterations (one a warm-up), one run each.",
+            f"{base.num_iterations} iterations (one a warm-up), one run each; the four programs "
+            f"compile in parallel threads before any runs (so compile times overlap).",
             table,
         )
 

@@ -64,6 +64,7 @@ class TrainConfig:
     operator_variant: Literal["self_loops", "teleport"] = ShapingConfig.variant
     pagerank_tol: float = ShapingConfig.tol
     pagerank_max_iters: int = ShapingConfig.max_iters
+    pagerank_check_every: int = ShapingConfig.check_every
     binary_edges: bool = ShapingConfig.binary_edges
     potential: Literal["beta", "alpha_beta"] = ShapingConfig.potential
     label_mode: Literal["minmax", "positive"] = ShapingConfig.label_mode
@@ -96,6 +97,7 @@ class TrainConfig:
             variant=self.operator_variant,
             tol=self.pagerank_tol,
             max_iters=self.pagerank_max_iters,
+            check_every=self.pagerank_check_every,
             binary_edges=self.binary_edges,
             potential=self.potential,
             eta=self.eta,

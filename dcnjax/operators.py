@@ -62,6 +62,7 @@ def digraph_operator_and_pagerank(
     solver: PageRankSolver = "power",
     tol: float = 1e-6,
     max_iters: int = 10_000,
+    check_every: int = 8,
     init: jax.Array | None = None,
 ) -> tuple[jax.Array, PageRankResult]:
     """The PageRank digraph operator M_d and the PageRank result it was built from.
@@ -74,8 +75,8 @@ def digraph_operator_and_pagerank(
     uniform) and M_d = ½(Π^½ P_pr Π^-½ + Π^-½ P_prᵀ Π^½), whose Laplacian I − M_d is eq. 10. Here
     ξ is exactly stationary for the propagated matrix, so M_d √ξ = √ξ; the operator is dense.
 
-    ``solver`` picks :func:`~dcnjax.pagerank` (power iteration; ``tol``, ``max_iters`` and the
-    warm start ``init`` apply) or :func:`~dcnjax.pagerank_solve` (direct, O(n³)).
+    ``solver`` picks :func:`~dcnjax.pagerank` (power iteration; ``tol``, ``max_iters``,
+    ``check_every`` and the warm start ``init`` apply) or :func:`~dcnjax.pagerank_solve` (direct, O(n³)).
 
     Returns:
       ``(M_d, pagerank_result)``; no gradient flows through either (the operator is a function
@@ -91,7 +92,7 @@ def digraph_operator_and_pagerank(
     else:
         P = random_walk(A)
     if solver == "power":
-        result = pagerank(P, mu, tol=tol, max_iters=max_iters, init=init)
+        result = pagerank(P, mu, tol=tol, max_iters=max_iters, init=init, check_every=check_every)
     else:
         result = pagerank_solve(P, mu)
     propagated = P if variant == "self_loops" else teleport_matrix(P, mu)
@@ -106,6 +107,7 @@ def digraph_operator(
     solver: PageRankSolver = "power",
     tol: float = 1e-6,
     max_iters: int = 10_000,
+    check_every: int = 8,
     init: jax.Array | None = None,
 ) -> jax.Array:
     """Dense PageRank digraph operator M_d of eq. 11 (SPEC item 3).
@@ -115,7 +117,8 @@ def digraph_operator(
     and for ``variant="teleport"`` (eq. 10's teleport-inside form).
     """
     return digraph_operator_and_pagerank(
-        A, mu, variant=variant, solver=solver, tol=tol, max_iters=max_iters, init=init
+        A, mu, variant=variant, solver=solver, tol=tol, max_iters=max_iters,
+        check_every=check_every, init=init,
     )[0]
 
 

@@ -13,7 +13,8 @@ Two solvers share one result type:
 * :func:`pagerank` — power iteration ``ξ ← (1 − μ) ξ P + (1 − (1 − μ) ξ P 1) / n`` inside a
   bounded ``lax.while_loop``; the added term is the teleport *and* the dangling mass, so the
   iterate stays on the simplex. The error contracts by at least ``1 − μ`` per step.
-  Warm-startable from a previous ξ.
+  Warm-startable from a previous ξ. ``P`` may be dense or a ``jax.experimental.sparse.BCOO``
+  edge list (the sparse path: O(edges) per step instead of O(n²)).
 * :func:`pagerank_solve` — the direct linear solve ``(I − (1 − μ) P̂ᵀ) ξᵀ = (μ / n) 1``
   (``P̂`` = ``P`` with dangling rows made uniform), O(n³) but exact in one shot.
 """
@@ -24,6 +25,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.experimental import sparse
 
 from dcnjax import validation
 
@@ -45,12 +48,26 @@ class PageRankResult(NamedTuple):
 
 
 def _validate(P, mu, init) -> None:
-    validation.check_row_stochastic("P", P)
+    if isinstance(P, sparse.BCOO):
+        _validate_sparse(P)
+    else:
+        validation.check_row_stochastic("P", P)
     validation.check_open_unit_interval("mu", mu)
     if init is not None:
         if jnp.shape(init) != (jnp.shape(P)[0],):
             raise ValueError(f"init must have shape ({jnp.shape(P)[0]},), got {jnp.shape(init)}")
         validation.check_nonnegative("init", init)
+
+
+def _validate_sparse(P: sparse.BCOO) -> None:
+    validation.check_square_matrix("P", P)
+    if P.n_batch or P.n_dense:
+        raise ValueError("a sparse P must be a plain 2-D BCOO (no batch or dense dimensions)")
+    validation.check_nonnegative("P", P.data)
+    if validation.is_concrete(P.data) and validation.is_concrete(P.indices):
+        sums = np.zeros(P.shape[0])
+        np.add.at(sums, np.asarray(P.indices[:, 0]), np.asarray(P.data, np.float64))
+        validation.check_row_sums("P", sums)
 
 
 def fill_dangling_rows(P: jax.Array) -> jax.Array:
@@ -59,23 +76,29 @@ def fill_dangling_rows(P: jax.Array) -> jax.Array:
     return jnp.where(dangling, 1.0 / P.shape[0], P)
 
 
-def teleport_step(x: jax.Array, P: jax.Array, mu) -> jax.Array:
+def teleport_step(x: jax.Array, P: jax.Array | sparse.BCOO, mu) -> jax.Array:
     """One application of P_pr to a row vector on the simplex (SPEC item 2).
 
     ``x (1 − μ) P`` plus the mass that leaves through teleport and dangling rows, ``1 − Σ``,
     spread uniformly: exactly ``x P_pr`` with dangling rows uniform, for ``Σ x = 1``.
+    ``P`` is dense or a 2-D ``BCOO``.
     """
-    y = (1.0 - mu) * jnp.dot(x, P, precision=_HIGHEST)
+    if isinstance(P, sparse.BCOO):
+        xP = x @ P
+    else:
+        xP = jnp.dot(x, P, precision=_HIGHEST)
+    y = (1.0 - mu) * xP
     return y + (1.0 - jnp.sum(y)) / x.shape[-1]
 
 
 def pagerank(
-    P: jax.Array,
+    P: jax.Array | sparse.BCOO,
     mu: float | jax.Array,
     *,
     tol: float = 1e-6,
     max_iters: int = 10_000,
     init: jax.Array | None = None,
+    check_every: int = 8,
 ) -> PageRankResult:
     """PageRank ξ of ``P_pr = (1 − μ) P + (μ/n) 11ᵀ`` by power iteration (SPEC item 2, §4.1).
 
@@ -85,23 +108,33 @@ def pagerank(
     needs at most ``log(tol / 2) / log(1 − μ)`` steps (about 1,400 for μ = 0.01, tol = 1e-6);
     a warm start from the previous ξ of a slowly changing graph needs far fewer.
 
+    Each trip of the loop runs ``check_every`` steps and tests the stopping rule once, after
+    the last of them: on a GPU the loop's condition costs a device-to-host round trip (tens of
+    µs, more than a step at n = 4096), so testing every step would make the loop latency-bound.
+    The result is then the first ``k`` in ``check_every, 2·check_every, …`` (or ``max_iters``)
+    at which the rule holds: at most ``check_every − 1`` extra steps, each of which only
+    shrinks the error.
+
     Args:
-      P: dense row-stochastic ``(n, n)`` matrix; all-zero (dangling) rows teleport uniformly.
+      P: row-stochastic ``(n, n)`` matrix, dense or a 2-D
+        ``jax.experimental.sparse.BCOO``; all-zero (dangling) rows teleport uniformly.
       mu: teleport probability, in (0, 1).
       tol: L1 stopping tolerance on successive iterates.
-      max_iters: iteration cap (the loop is bounded).
+      max_iters: iteration cap (the loop is bounded; steps past it are masked out).
       init: optional non-negative warm start of shape ``(n,)``.
+      check_every: power steps per convergence test (1 tests every step).
 
     Returns:
       :class:`PageRankResult` ``(pi, iterations, residual)``.
 
     Raises:
       ValueError: on a non-square, negative, non-finite or non-stochastic ``P``, μ outside
-        (0, 1), a badly shaped ``init``, or ``max_iters < 1`` (value checks run on concrete
-        inputs only, i.e. outside ``jit``).
+        (0, 1), a badly shaped ``init``, or ``max_iters``/``check_every`` < 1 (value checks run
+        on concrete inputs only, i.e. outside ``jit``).
     """
     _validate(P, mu, init)
     validation.check_positive_int("max_iters", max_iters)
+    validation.check_positive_int("check_every", check_every)
     n = P.shape[0]
     dtype = jnp.result_type(P.dtype, jnp.float32)
     P = P.astype(dtype)
@@ -116,13 +149,21 @@ def pagerank(
         _, k, residual = carry
         return (residual > tol) & (k < max_iters)
 
-    def body(carry):
-        x, k, _ = carry
+    def step(carry, _):
+        x, k, residual = carry
+        active = k < max_iters
         x_new = teleport_step(x, P, mu)
-        return x_new, k + 1, jnp.sum(jnp.abs(x_new - x))
+        return (
+            jnp.where(active, x_new, x),
+            k + active.astype(k.dtype),
+            jnp.where(active, jnp.sum(jnp.abs(x_new - x)), residual),
+        ), None
+
+    def trip(carry):
+        return jax.lax.scan(step, carry, length=check_every, unroll=True)[0]
 
     x, k, residual = jax.lax.while_loop(
-        cond, body, (x0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype))
+        cond, trip, (x0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype))
     )
     return PageRankResult(pi=x, iterations=k, residual=residual)
 

@@ -119,6 +119,11 @@ def _networks(config: TrainConfig, obs_size: int, action_size: int):
     return nets, shaped_value
 
 
+def seed_keys(seeds) -> jax.Array:
+    """Stacked raw PRNG keys, one per seed, for ``jax.vmap(train)``."""
+    return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+
+
 def make_train(
     config: TrainConfig,
     *,

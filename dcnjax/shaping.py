@@ -56,6 +56,7 @@ class ShapingConfig:
       variant: ``"self_loops"`` (eq. 11, default) or ``"teleport"`` (eq. 10's P_pr inside M_d).
       solver: PageRank by ``"power"`` iteration (warm-startable) or direct ``"solve"``.
       tol, max_iters: power-iteration tolerance (L1) and cap.
+      check_every: power steps per convergence test (see :func:`~dcnjax.pagerank`).
       binary_edges: build operators and Ã from the 0/1 edge pattern instead of counts.
       potential: ``"beta"`` (Φ = φ class 1, the default) or ``"alpha_beta"`` (eq. 9,
         Φ = α·β with α = ξ / max ξ the forward visitation and β the network output).
@@ -70,6 +71,7 @@ class ShapingConfig:
     solver: Literal["power", "solve"] = "power"
     tol: float = 1e-6
     max_iters: int = 10_000
+    check_every: int = 8
     binary_edges: bool = False
     potential: Literal["beta", "alpha_beta"] = "beta"
     eta: float = 10.0
@@ -85,6 +87,7 @@ class ShapingConfig:
         validation.check_choice("potential", self.potential, POTENTIALS)
         validation.check_choice("label_mode", self.label_mode, LABEL_MODES)
         validation.check_positive_int("max_iters", self.max_iters)
+        validation.check_positive_int("check_every", self.check_every)
         validation.check_positive_int("hidden", self.hidden)
         if not (isinstance(self.classes, int) and self.classes >= 2):
             raise ValueError(f"classes must be an integer >= 2, got {self.classes!r}")
@@ -120,6 +123,7 @@ def graph_operator(
             solver=config.solver,
             tol=config.tol,
             max_iters=config.max_iters,
+            check_every=config.check_every,
             init=init,
         )
     degree = jnp.sum(A + A.T, axis=1) + 1.0

@@ -85,14 +85,21 @@ def check_row_stochastic(name: str, matrix: Any, *, atol: float = 1e-4) -> None:
     """Square, non-negative, each row summing to 1 (or 0 for a dangling row)."""
     check_adjacency(name, matrix)
     if is_concrete(matrix):
-        sums = np.asarray(matrix, dtype=np.float64).sum(axis=1)
-        bad = ~(np.isclose(sums, 1.0, atol=atol) | np.isclose(sums, 0.0, atol=atol))
-        if np.any(bad):
-            row = int(np.argmax(bad))
-            raise ValueError(
-                f"{name} must be row-stochastic (rows sum to 1, or 0 for dangling nodes); "
-                f"row {row} sums to {sums[row]!r}"
-            )
+        check_row_sums(name, np.asarray(matrix, dtype=np.float64).sum(axis=1), atol=atol)
+
+
+def check_row_sums(name: str, sums: Any, *, atol: float = 1e-4) -> None:
+    """Raise ``ValueError`` unless every concrete row sum is 1 (or 0 for a dangling row)."""
+    if not is_concrete(sums):
+        return
+    sums = np.asarray(sums, dtype=np.float64)
+    bad = ~(np.isclose(sums, 1.0, atol=atol) | np.isclose(sums, 0.0, atol=atol))
+    if np.any(bad):
+        row = int(np.argmax(bad))
+        raise ValueError(
+            f"{name} must be row-stochastic (rows sum to 1, or 0 for dangling nodes); "
+            f"row {row} sums to {sums[row]!r}"
+        )
 
 
 def check_leading_shape(name: str, x: Any, expected: tuple[int, ...], what: str) -> None:

@@ -13,19 +13,19 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import sys
 import time
 from pathlib import Path
 from typing import Literal
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import tyro
 from tqdm import tqdm
 
 from dcnjax import config as config_lib
-from dcnjax import ppo, report
+from dcnjax import compilation, ppo, report
 
 Method = Literal["none", "gcn", "dcn"]
 
@@ -56,6 +56,9 @@ class Args:
     """Output folder (default: runs/mujoco_delayed-<time>); refused if it already holds results."""
     progress: bool = True
     """Show a progress bar with env steps/s."""
+    compile_workers: int | None = None
+    """Threads compiling the (env, method) programs before any runs (default: one per program,
+    at most one per CPU core)."""
 
 
 def run_config(args: Args, env: str, method: str) -> config_lib.TrainConfig:
@@ -71,16 +74,20 @@ class Progress:
     """Host side of the compiled loop's per-iteration callback: a tqdm bar over all seeds."""
 
     def __init__(self, total: int, batch_size: int, label: str, enabled: bool):
-        self.batch_size = batch_size
-        self.bar = tqdm(total=total, desc=label, unit="it", disable=not enabled, dynamic_ncols=True, file=sys.stdout)
+        self.total, self.batch_size, self.label, self.enabled = total, batch_size, label, enabled
+        self.bar = None
         self.start = None
         self.steps = 0.0
         self.returns: dict[int, float] = {}
         self.wall_time: dict[int, float] = {}  # seconds from the run's start to each iteration's end
 
+    def open(self):
+        """Start the bar and its clock (called when the compiled run starts)."""
+        self.bar = tqdm(total=self.total, desc=self.label, unit="it", disable=not self.enabled,
+                        dynamic_ncols=True, file=sys.stdout)
+        self.start = time.perf_counter()
+
     def __call__(self, metrics):
-        if self.start is None:  # the first callback marks the end of compilation
-            self.start = time.perf_counter()
         self.steps += self.batch_size
         ret = float(metrics["true_return"])
         if np.isfinite(ret):
@@ -97,23 +104,22 @@ class Progress:
         self.bar.close()
 
 
-def train_seeds(cfg: config_lib.TrainConfig, seeds: list[int], progress: bool, label: str):
-    """Train all ``seeds`` of one config in one program; returns metrics and timings."""
-    tracker = Progress(cfg.num_iterations * len(seeds), cfg.batch_size, label, progress)
-    train = jax.jit(jax.vmap(ppo.make_train(cfg, progress=tracker)))
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+def lower_seeds(cfg: config_lib.TrainConfig, seeds: list[int], tracker: Progress):
+    """The program that trains all ``seeds`` of one config at once (``vmap`` over keys), lowered."""
+    return jax.jit(jax.vmap(ppo.make_train(cfg, progress=tracker))).lower(ppo.seed_keys(seeds))
+
+
+def run_seeds(cfg: config_lib.TrainConfig, seeds: list[int], program: compilation.Compiled, tracker: Progress):
+    """Run a compiled :func:`lower_seeds` program; returns metrics and timings."""
+    tracker.open()
     t0 = time.perf_counter()
-    compiled = train.lower(keys).compile()
-    compile_s = time.perf_counter() - t0
-    tracker.bar.reset()  # the bar's clock starts with the run, not with compilation
-    t0 = tracker.start = time.perf_counter()
-    _, metrics = compiled(keys)
+    _, metrics = program.executable(ppo.seed_keys(seeds))
     metrics = jax.tree.map(np.asarray, jax.block_until_ready(metrics))
     run_s = time.perf_counter() - t0
     tracker.close()
     memory = jax.devices()[0].memory_stats() or {}
     metrics["wall_time_s"] = np.array([[tracker.wall_time.get(i, np.nan) for i in range(cfg.num_iterations)]] * len(seeds))
-    return metrics, {"compile_s": compile_s, "run_s": run_s,
+    return metrics, {"lower_s": program.lower_s, "compile_s": program.compile_s, "run_s": run_s,
                      "steps_per_s": len(seeds) * cfg.num_iterations * cfg.batch_size / run_s,
                      "peak_device_bytes": memory.get("peak_bytes_in_use")}
 
@@ -133,6 +139,8 @@ def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
 def main(args: Args) -> Path:
     if args.seeds < 1:
         raise SystemExit("error: --seeds must be >= 1")
+    if args.compile_workers is not None and args.compile_workers < 1:
+        raise SystemExit("error: --compile-workers must be >= 1")
     try:  # validate every config before compiling anything
         configs = {(e, m): run_config(args, e, m) for e in args.envs for m in args.methods}
     except ValueError as e:
@@ -145,12 +153,22 @@ def main(args: Args) -> Path:
     info = report.environment_info()
     command = " ".join(["python", *sys.argv])
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
+    labels = {key: f"{key[0]}/{report.METHOD_NAMES[key[1]]}" for key in configs}
+    trackers = {key: Progress(cfg.num_iterations * len(seeds), cfg.batch_size, labels[key], args.progress)
+                for key, cfg in configs.items()}
+    workers = args.compile_workers or compilation.default_workers(len(configs))
+    print(f"compiling {len(configs)} programs on {workers} threads ...", flush=True)
+    t0 = time.perf_counter()
+    programs = compilation.compile_all(
+        {key: functools.partial(lower_seeds, cfg, seeds, trackers[key]) for key, cfg in configs.items()}, workers
+    )
+    print(f"compiled in {time.perf_counter() - t0:.1f} s", flush=True)
     records = []
     for (env, method), cfg in configs.items():
-        label = f"{env}/{report.METHOD_NAMES[method]}"
-        metrics, timing = train_seeds(cfg, seeds, args.progress, label)
+        label = labels[env, method]
+        metrics, timing = run_seeds(cfg, seeds, programs[env, method], trackers[env, method])
         peak = timing["peak_device_bytes"]
-        print(f"{label}: compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
+        print(f"{label}: lower {timing['lower_s']:.1f} s, compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
               f"{timing['steps_per_s']:,.0f} env steps/s"
               + (f", peak device memory {peak / 2**30:.2f} GiB" if peak else ""))
         batch = []

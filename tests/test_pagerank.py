@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import networkx as nx
 import numpy as np
 import pytest
+from jax.experimental import sparse
 
 import dcnjax
 from conftest import float64, random_weighted, row_normalise, stationary_by_eigenvector
@@ -67,21 +68,33 @@ def test_float32_error_within_contraction_bound(adjacency_matrix, mu):
 
 @pytest.mark.parametrize("mu", MUS)
 def test_iterations_within_contraction_bound(adjacency_matrix, mu):
-    """The L1 step shrinks by (1 − μ) per iteration, starting from at most 2."""
+    """The L1 step shrinks by (1 − μ) per iteration, starting from at most 2; testing the
+    rule every c steps adds fewer than c steps."""
     tol = 1e-10
     bound = math.ceil(math.log(tol / 2.0) / math.log(1.0 - mu)) + 1
     with float64():
         for P in walks(adjacency_matrix).values():
-            result = dcnjax.pagerank(jnp.asarray(P), mu, tol=tol, max_iters=100_000)
-            assert 1 <= int(result.iterations) <= bound
-            assert float(result.residual) <= tol
+            each = dcnjax.pagerank(jnp.asarray(P), mu, tol=tol, max_iters=100_000, check_every=1)
+            assert 1 <= int(each.iterations) <= bound
+            assert float(each.residual) <= tol
+            for c in (3, 8):
+                result = dcnjax.pagerank(jnp.asarray(P), mu, tol=tol, max_iters=100_000, check_every=c)
+                k = int(result.iterations)
+                assert k % c == 0 and int(each.iterations) <= k < int(each.iterations) + c
+                assert float(result.residual) <= tol
+                np.testing.assert_allclose(result.pi, each.pi, atol=1e-10, rtol=0)
 
 
-def test_iteration_cap_is_respected():
-    P = row_normalise(np.eye(30, k=1) + np.eye(30, k=-1))  # slowly mixing path
-    result = dcnjax.pagerank(jnp.asarray(P, jnp.float32), 0.01, tol=1e-12, max_iters=7)
+@pytest.mark.parametrize("check_every", (1, 3, 8))
+def test_iteration_cap_is_respected(check_every):
+    P = jnp.asarray(row_normalise(np.eye(30, k=1) + np.eye(30, k=-1)), jnp.float32)  # slow path
+    result = dcnjax.pagerank(P, 0.01, tol=1e-12, max_iters=7, check_every=check_every)
     assert int(result.iterations) == 7
     assert float(result.residual) > 1e-12
+    # The capped answer is exactly seven steps from the start, however the loop is cut.
+    seven = dcnjax.pagerank(P, 0.01, tol=0.0, max_iters=7, check_every=1)
+    np.testing.assert_array_equal(result.pi, seven.pi)
+    np.testing.assert_array_equal(result.residual, seven.residual)
 
 
 @pytest.mark.parametrize("mu", MUS)
@@ -93,13 +106,14 @@ def test_warm_start_converges_in_fewer_iterations(mu):
     with float64():
         old = dcnjax.pagerank(jnp.asarray(row_normalise(A + np.eye(40))), mu, tol=1e-12)
         P_next = jnp.asarray(row_normalise(A_next + np.eye(40)))
-        cold = dcnjax.pagerank(P_next, mu, tol=1e-12)
-        warm = dcnjax.pagerank(P_next, mu, tol=1e-12, init=old.pi)
+        cold = dcnjax.pagerank(P_next, mu, tol=1e-12, check_every=1)
+        warm = dcnjax.pagerank(P_next, mu, tol=1e-12, init=old.pi, check_every=1)
         assert int(warm.iterations) < int(cold.iterations)
         np.testing.assert_allclose(warm.pi, cold.pi, atol=1e-10)
-        # Warm-starting from the exact answer stops at once.
-        exact = dcnjax.pagerank(P_next, mu, tol=1e-12, init=cold.pi)
+        # Warm-starting from the exact answer stops at the first test.
+        exact = dcnjax.pagerank(P_next, mu, tol=1e-12, init=cold.pi, check_every=1)
         assert int(exact.iterations) <= 2
+        assert int(dcnjax.pagerank(P_next, mu, tol=1e-12, init=cold.pi).iterations) == 8
 
 
 def test_dangling_rows_do_not_leak_mass():
@@ -125,3 +139,28 @@ def test_traced_mu():
     P = jnp.asarray(row_normalise(random_weighted(10) + np.eye(10)), jnp.float32)
     f = jax.jit(lambda mu: dcnjax.pagerank(P, mu, tol=1e-7).pi)
     np.testing.assert_allclose(f(0.15), stationary_by_eigenvector(np.asarray(P, np.float64), 0.15), atol=1e-5)
+
+
+@pytest.mark.parametrize("mu", MUS)
+def test_sparse_matrix_matches_dense(adjacency_matrix, mu):
+    """The BCOO edge-list path computes the same chain as the dense one (dangling rows too)."""
+    with float64():
+        for P in walks(adjacency_matrix).values():
+            dense = dcnjax.pagerank(jnp.asarray(P), mu, tol=1e-13, max_iters=20_000)
+            edges = dcnjax.pagerank(sparse.BCOO.fromdense(jnp.asarray(P)), mu, tol=1e-13, max_iters=20_000)
+            np.testing.assert_allclose(edges.pi, stationary_by_eigenvector(P, mu), atol=1e-10, rtol=0)
+            np.testing.assert_allclose(edges.pi, dense.pi, atol=1e-11, rtol=0)
+    traced = jax.jit(lambda S: dcnjax.pagerank(S, mu, tol=1e-6))(sparse.BCOO.fromdense(jnp.asarray(P, jnp.float32)))
+    np.testing.assert_allclose(traced.pi, stationary_by_eigenvector(P, mu), atol=1e-4)
+
+
+def test_sparse_matrix_is_validated():
+    A = sparse.BCOO.fromdense(jnp.asarray(random_weighted(6, seed=1), jnp.float32))
+    with pytest.raises(ValueError, match="row-stochastic"):
+        dcnjax.pagerank(A, 0.01)  # counts, not probabilities
+    with pytest.raises(ValueError, match="square"):
+        dcnjax.pagerank(sparse.BCOO.fromdense(jnp.ones((2, 3)) / 3), 0.01)
+    with pytest.raises(ValueError, match="non-negative"):
+        dcnjax.pagerank(sparse.BCOO.fromdense(-jnp.eye(3)), 0.01)
+    with pytest.raises(ValueError, match="check_every"):
+        dcnjax.pagerank(jnp.eye(3), 0.01, check_every=0)
