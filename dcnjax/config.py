@@ -6,7 +6,7 @@ import dataclasses
 import math
 from typing import Literal
 
-from dcnjax import validation
+from dcnjax import health, validation
 from dcnjax.envs import ENVIRONMENTS
 from dcnjax.graph import ASSIGNMENTS, GRAPH_MODES
 from dcnjax.shaping import ShapingConfig
@@ -69,6 +69,8 @@ class TrainConfig:
     potential: Literal["beta", "alpha_beta"] = ShapingConfig.potential
     label_mode: Literal["minmax", "positive"] = ShapingConfig.label_mode
     dcn_hidden: int = ShapingConfig.hidden
+    # Reliability: what a NaN/inf (or unconverged PageRank) does, see dcnjax.health
+    on_nonfinite: Literal["skip", "stop"] = "skip"
 
     def __post_init__(self):
         validate(self)
@@ -116,6 +118,7 @@ def validate(c: TrainConfig) -> None:
     if c.env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
     validation.check_choice("shaping", c.shaping, SHAPING_METHODS)
+    validation.check_choice("on_nonfinite", c.on_nonfinite, health.POLICIES)
     for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length",
                  "num_minibatches", "update_epochs", "graph_nodes", "dcn_every", "dcn_steps"):
         validation.check_positive_int(name, getattr(c, name))

@@ -18,6 +18,13 @@
 runs inside one ``lax.scan`` under one ``jax.jit``. ``jax.vmap(train)`` over keys trains several
 seeds in one program. Per-iteration metrics are returned and, if a ``progress`` callback is
 given, streamed to the host with ``jax.debug.callback`` without leaving the compiled loop.
+Every iteration checks its inputs, losses, gradients, potentials and PageRank for NaN/inf in
+the program and skips (or stops on) a bad update: see :mod:`dcnjax.health`.
+
+For checkpointing, :func:`make_trainer` exposes the same loop in parts: ``init(key)`` and
+``run(state, start, length)``, ``length`` iterations from iteration ``start`` (iterations past
+the budget are no-ops, so one compiled ``run`` serves every chunk of a run). A run in chunks
+computes exactly what ``train`` does.
 
 Networks, the tanh-normal policy distribution and the observation normaliser are Brax's
 (``brax.training``); the loop is ours, because Brax's ``ppo.train`` cannot be fused into (and
@@ -26,7 +33,7 @@ is broken on JAX >= 0.10).
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +46,7 @@ from flax import struct
 
 from dcnjax import envs as dcn_envs
 from dcnjax import graph as graph_lib
+from dcnjax import health
 from dcnjax import shaping as shaping_lib
 from dcnjax.advantages import gae, mix_advantages, standardize
 from dcnjax.config import TrainConfig
@@ -53,10 +61,21 @@ LEARN_METRICS: tuple[str, ...] = (
     "dcn_loss", "dcn_supervised", "dcn_propagation", "pagerank_iterations", "pagerank_residual",
     "policy_loss", "value_loss", "entropy", "approx_kl",
 )
-#: Every per-iteration metric a run reports.
+#: Every per-iteration metric a run reports. ``nonfinite`` is the iteration's
+#: :mod:`dcnjax.health` bit mask (0 when healthy), ``skipped_updates`` the run's count so far.
 METRIC_NAMES: tuple[str, ...] = (
     "iteration", "env_steps", "true_return", "delayed_return", "episodes", "true_return_sum", "reward_mean",
+    "nonfinite", "skipped_updates",
 ) + LEARN_METRICS
+
+
+class Trainer(NamedTuple):
+    """A training run in parts (see :func:`make_trainer`)."""
+
+    init: Callable[[jax.Array], "TrainState"]
+    run: Callable[["TrainState", jax.Array, int], tuple["TrainState", Metrics]]
+    train: Callable[[jax.Array], tuple["TrainState", Metrics]]
+    num_iterations: int
 
 
 NETWORKS: tuple[str, ...] = ("policy", "value", "shaped_value")
@@ -88,6 +107,8 @@ class TrainState:
     episode_delayed: jax.Array
     last_true_return: jax.Array  # mean return of the most recently completed episodes
     last_delayed_return: jax.Array
+    skipped_updates: jax.Array  # iterations whose update was discarded (dcnjax.health)
+    halted: jax.Array  # set by a bad update under on_nonfinite="stop"
 
 
 @struct.dataclass
@@ -131,6 +152,24 @@ def make_train(
     progress: ProgressFn | None = None,
 ) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
     """Build ``train(key) -> (final TrainState, per-iteration metrics)`` for ``config``.
+
+    The arguments are :func:`make_trainer`'s; this is its ``train``.
+    """
+    return make_trainer(config, env=env, progress=progress).train
+
+
+def make_trainer(
+    config: TrainConfig,
+    *,
+    env=None,
+    progress: ProgressFn | None = None,
+) -> Trainer:
+    """Build the run's parts: ``init(key) -> state``, ``run(state, start, length) -> (state,
+    metrics)`` and ``train(key) = run(init(key), 0, num_iterations)``.
+
+    ``run`` scans ``length`` (static) iterations numbered ``start, start + 1, …`` (``start`` may
+    be traced, and must be unbatched under ``vmap``); those at or past ``num_iterations`` leave
+    the state unchanged and report zero metrics, with ``iteration`` still numbered.
 
     Args:
       config: the run's :class:`~dcnjax.config.TrainConfig` (validated on construction).
@@ -215,6 +254,8 @@ def make_train(
             episode_delayed=zeros,
             last_true_return=jnp.full((), jnp.nan),  # NaN until the first episode ends
             last_delayed_return=jnp.full((), jnp.nan),
+            skipped_updates=jnp.zeros((), jnp.int32),
+            halted=jnp.zeros((), jnp.bool_),
         )
         return ts
 
@@ -306,7 +347,14 @@ def make_train(
             "pagerank_iterations": pr.iterations.astype(jnp.float32), "pagerank_residual": pr.residual,
             "potential_mean": jnp.mean(node_phi), "potential_std": jnp.std(node_phi),
         }
-        return state, F, stats
+        converged = pr.residual <= sconfig.tol if sconfig.operator == "dcn" and sconfig.solver == "power" else True
+        ok = {
+            "PageRank_residual": health.all_finite(pr) & converged,
+            "DCN_loss": health.all_finite(parts),
+            "DCN_parameters": health.all_finite(state.params, state.opt_state),
+            "potentials": health.all_finite(node_phi, F),
+        }
+        return state, F, stats, ok
 
     # ---- 6. PPO -------------------------------------------------------------------------
     def ppo_loss(params, normalizer, batch, key):
@@ -351,14 +399,19 @@ def make_train(
         # Values, the graph's inputs and the PPO update all use the normaliser that acted in the
         # rollout, so the importance ratio starts at exactly 1; the statistics absorb the batch after.
         normalizer = ts.normalizer
+        ok = input_health(traj)
         reward = traj.reward * config.reward_scale
         v, v_shaped = values(ts.params, normalizer, traj.obs)
         v_next, v_shaped_next = values(ts.params, normalizer, traj.next_obs)
         advantages, targets = gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, config.gae_lambda)
         stats = {name: jnp.zeros(()) for name in LEARN_METRICS}
         if use_shaping:
-            shaping_state, F, shaping_stats = update_shaping(ts.shaping, traj, normalizer, index)
-            ts = ts.replace(shaping=shaping_state)
+            shaping_state, F, shaping_stats, shaping_ok = update_shaping(ts.shaping, traj, normalizer, index)
+            ok.update(shaping_ok)
+            # A bad shaping update is discarded whole (graph, DCN, ξ, Φ) and shapes nothing.
+            keep = ok["observation"] & ok["reward"] & jnp.all(jnp.stack(list(shaping_ok.values())))
+            ts = ts.replace(shaping=health.select(keep, shaping_state, ts.shaping))
+            F = jnp.where(keep, F, 0.0)
             stats.update(shaping_stats, shaping_mean=jnp.mean(F), shaping_std=jnp.std(F))
             shaped_adv, shaped_targets = gae(
                 reward + F, v_shaped, v_shaped_next, traj.terminated, traj.done, config.gamma, config.gae_lambda
@@ -372,23 +425,42 @@ def make_train(
             "obs": flat(traj.obs), "raw_action": flat(traj.raw_action), "log_prob": flat(traj.log_prob),
             "advantage": flat(advantage), "target": flat(targets), "shaped_target": flat(shaped_targets),
         }
-        ts, ppo_info = ppo_update(ts, batch, k_ppo)
+        updated, ppo_info = ppo_update(ts, batch, k_ppo)
+        ok.update(PPO_loss=health.all_finite(ppo_info), PPO_gradients=health.all_finite(updated.params, updated.opt_state))
+        keep = ok["observation"] & ok["reward"] & ok["PPO_loss"] & ok["PPO_gradients"]
+        ts = ts.replace(
+            params=health.select(keep, updated.params, ts.params),
+            opt_state=health.select(keep, updated.opt_state, ts.opt_state),
+        )
         stats.update(ppo_info)
-        return ts, stats
+        return ts, stats, health.mask(**ok)
 
     def warm_up(ts: TrainState, traj: Rollout, index, k_ppo):
         """The first batch only primes the observation statistics (no update trains on raw
         observations); it counts towards the budget."""
-        return ts, {name: jnp.zeros(()) for name in LEARN_METRICS}
+        return ts, {name: jnp.zeros(()) for name in LEARN_METRICS}, health.mask(**input_health(traj))
+
+    def input_health(traj: Rollout) -> dict[str, jax.Array]:
+        return {"observation": health.all_finite(traj.obs, traj.next_obs), "reward": health.all_finite(traj.reward)}
 
     def iteration(ts: TrainState, index):
+        before = ts
         key, k_roll, k_ppo = jax.random.split(ts.key, 3)
         ts = ts.replace(key=key)
         ts, traj, episodes, return_sum = rollout(ts, k_roll)
         # `index` comes from the scan, not from the (vmapped) state: the cond stays a branch.
-        ts, stats = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, index, k_ppo)
+        ts, stats, code = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, index, k_ppo)
         if config.normalize_observations:
-            ts = ts.replace(normalizer=running_statistics.update(ts.normalizer, traj.obs))
+            obs_ok = (code & health.BITS["observation"]) == 0
+            ts = ts.replace(normalizer=health.select(
+                obs_ok, running_statistics.update(ts.normalizer, traj.obs), ts.normalizer
+            ))
+        bad = code != 0
+        ts = ts.replace(skipped_updates=ts.skipped_updates + bad.astype(jnp.int32))
+        if config.on_nonfinite == "stop":
+            # A halted run keeps its last good state; its later iterations change nothing.
+            ts = health.select(before.halted, before, ts.replace(halted=bad))
+            code = jnp.where(before.halted, 0, code)
         stats.update(
             iteration=index.astype(jnp.float32),
             env_steps=ts.env_steps.astype(jnp.float32),
@@ -397,13 +469,25 @@ def make_train(
             episodes=episodes,
             true_return_sum=return_sum,
             reward_mean=jnp.mean(traj.reward),
+            nonfinite=code.astype(jnp.float32),
+            skipped_updates=ts.skipped_updates.astype(jnp.float32),
         )
         if progress is not None:
             jax.debug.callback(progress, stats)
         return ts, stats
 
-    def train(key: jax.Array) -> tuple[TrainState, Metrics]:
-        ts = init(key)
-        return jax.lax.scan(iteration, ts, jnp.arange(num_iterations))
+    def past_budget(ts: TrainState, index):
+        stats = jax.tree.map(jnp.zeros_like, jax.eval_shape(iteration, ts, index)[1])
+        return ts, {**stats, "iteration": index.astype(jnp.float32)}
 
-    return train
+    def run(ts: TrainState, start, length: int) -> tuple[TrainState, Metrics]:
+        def guarded(ts, index):
+            # `start` is unbatched, so this is a real branch even under vmap over seeds.
+            return jax.lax.cond(index < num_iterations, iteration, past_budget, ts, index)
+
+        return jax.lax.scan(guarded, ts, jnp.asarray(start, jnp.int32) + jnp.arange(length, dtype=jnp.int32))
+
+    def train(key: jax.Array) -> tuple[TrainState, Metrics]:
+        return jax.lax.scan(iteration, init(key), jnp.arange(num_iterations, dtype=jnp.int32))
+
+    return Trainer(init=init, run=run, train=train, num_iterations=num_iterations)

@@ -56,13 +56,31 @@ def append_benchmark(path: Path, script: str, details: str, table: str) -> None:
         f.write(header + table + "\n")
 
 
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Replace ``path`` with ``data`` atomically: written to a temporary file in the same
+    folder, flushed to disk, then renamed over ``path``, so a reader (or a crash) sees the old
+    file or the new one, never a part."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.encode("utf-8") if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def append_records(path: Path, records: Iterable[dict]) -> None:
-    """Append JSON lines to ``path`` and flush them to disk (never truncates)."""
-    with open(path, "a", encoding="utf-8") as f:
-        for record in records:
-            f.write(json.dumps(record, default=_jsonable) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+    """Append JSON lines to ``path`` atomically: the old lines plus the new ones replace the
+    file in one rename, so an interrupted append never truncates or half-writes it."""
+    path = Path(path)
+    old = path.read_bytes() if path.exists() else b""
+    if old and not old.endswith(b"\n"):
+        old += b"\n"
+    new = "".join(json.dumps(r, default=_jsonable) + "\n" for r in records).encode("utf-8")
+    write_atomic(path, old + new)
 
 
 def _jsonable(x):
@@ -155,5 +173,9 @@ def plot_curves(records: list[dict], path: Path) -> None:
     for ax in list(axes.flat)[len(envs):]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120)
     plt.close(fig)
+    write_atomic(path, buffer.getvalue())

@@ -19,11 +19,17 @@ def is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def _real(name: str, value: Any) -> np.ndarray:
+    if isinstance(value, (bool, np.bool_)) or not np.issubdtype(np.asarray(value).dtype, np.number):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    return np.asarray(value)
+
+
 def check_open_unit_interval(name: str, value: Any) -> None:
     """Raise ``ValueError`` unless ``0 < value < 1`` (skipped for traced values)."""
     if not is_concrete(value):
         return
-    v = np.asarray(value)
+    v = _real(name, value)
     if v.shape != ():
         raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
     if not np.isfinite(v) or not 0.0 < float(v) < 1.0:
@@ -34,7 +40,10 @@ def check_unit_interval(name: str, value: Any, *, closed_low: bool = True) -> No
     """Raise ``ValueError`` unless ``value`` is in [0, 1] (or (0, 1] with ``closed_low=False``)."""
     if not is_concrete(value):
         return
-    v = float(np.asarray(value))
+    v = _real(name, value)
+    if v.shape != ():
+        raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
+    v = float(v)
     low_ok = v >= 0.0 if closed_low else v > 0.0
     if not (np.isfinite(v) and low_ok and v <= 1.0):
         interval = "[0, 1]" if closed_low else "(0, 1]"

@@ -7,13 +7,18 @@ For every environment and method, the seeds train in one compiled program (``jax
 keys). Writes to ``--out``: ``results.jsonl`` (one record per run), ``table.md`` (mean and IQM of
 the final true return with 95% bootstrap CIs) and ``curves.png`` (true return vs env steps),
 and prints the table. Seeds ``--seed-start`` … are evaluation seeds: tune on others.
+
+Long runs are safe to interrupt: every ``--checkpoint-every`` iterations the full training
+state is checkpointed (orbax, atomically) under ``--out``/checkpoints, and ``--resume``
+continues an interrupted study where it stopped (finished runs are kept, the running one
+restarts from its newest checkpoint), refusing a folder written with different flags.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime
-import functools
+import json
 import sys
 import time
 from pathlib import Path
@@ -25,7 +30,7 @@ import tyro
 from tqdm import tqdm
 
 from dcnjax import config as config_lib
-from dcnjax import compilation, ppo, report
+from dcnjax import compilation, health, report, runs
 
 Method = Literal["none", "gcn", "dcn"]
 
@@ -59,10 +64,59 @@ class Args:
     compile_workers: int | None = None
     """Threads compiling the (env, method) programs before any runs (default: one per program,
     at most one per CPU core)."""
+    checkpoint_every: int = 25
+    """Iterations between checkpoints of the training state (and the compiled chunk length)."""
+    resume: bool = False
+    """Continue the study in --out from its checkpoints (the flags must match the original's)."""
+    on_nonfinite: Literal["skip", "stop"] = "skip"
+    """On a NaN/inf (or unconverged PageRank): skip the bad update and count it, or stop."""
+    overrides: tuple[str, ...] = ()
+    """Other TrainConfig fields as KEY=VALUE (e.g. mu=0.05 delta=0.5 gamma=0.995
+    policy_hidden=64,64); see dcnjax.config.TrainConfig."""
+
+    def identity(self) -> dict:
+        """The flags that define the study's results (those a resume must repeat)."""
+        ignored = {"out", "progress", "compile_workers", "resume"}
+        return {k: list(v) if isinstance(v, tuple) else v
+                for k, v in dataclasses.asdict(self).items() if k not in ignored}
+
+
+#: TrainConfig fields with a flag of their own (not settable through --overrides).
+OWN_FLAGS = {"env": "--envs", "shaping": "--methods", "delay": "--delay", "episode_length": "--episode-length",
+             "total_steps": "--total-steps", "num_envs": "--num-envs", "on_nonfinite": "--on-nonfinite"}
+
+
+def parse_overrides(items: tuple[str, ...]) -> dict:
+    """``KEY=VALUE`` strings as TrainConfig field values, typed like the field's default."""
+    fields = {f.name: f for f in dataclasses.fields(config_lib.TrainConfig)}
+    parsed = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--overrides {item!r}: expected KEY=VALUE")
+        if key in OWN_FLAGS:
+            raise ValueError(f"--overrides {key}: use {OWN_FLAGS[key]}")
+        if key not in fields:
+            raise ValueError(f"--overrides {key}: not a TrainConfig field; valid: {', '.join(sorted(set(fields) - set(OWN_FLAGS)))}")
+        default = fields[key].default
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                value = text.lower() in ("true", "1")
+            elif isinstance(default, tuple):
+                value = tuple(int(x) for x in text.split(",") if x)
+            else:
+                value = type(default)(text)
+        except ValueError:
+            raise ValueError(f"--overrides {key}={text!r}: expected a {type(default).__name__}") from None
+        parsed[key] = value
+    return parsed
 
 
 def run_config(args: Args, env: str, method: str) -> config_lib.TrainConfig:
-    overrides = dict(env=env, shaping=method, delay=args.delay, episode_length=args.episode_length)
+    overrides = dict(parse_overrides(args.overrides), env=env, shaping=method, delay=args.delay,
+                     episode_length=args.episode_length, on_nonfinite=args.on_nonfinite)
     if args.total_steps is not None:
         overrides["total_steps"] = args.total_steps
     if args.num_envs is not None:
@@ -73,19 +127,21 @@ def run_config(args: Args, env: str, method: str) -> config_lib.TrainConfig:
 class Progress:
     """Host side of the compiled loop's per-iteration callback: a tqdm bar over all seeds."""
 
-    def __init__(self, total: int, batch_size: int, label: str, enabled: bool):
-        self.total, self.batch_size, self.label, self.enabled = total, batch_size, label, enabled
+    def __init__(self, iterations: int, seeds: int, batch_size: int, label: str, enabled: bool):
+        self.iterations, self.total = iterations, iterations * seeds
+        self.batch_size, self.label, self.enabled = batch_size, label, enabled
         self.bar = None
         self.start = None
         self.steps = 0.0
         self.returns: dict[int, float] = {}
         self.wall_time: dict[int, float] = {}  # seconds from the run's start to each iteration's end
 
-    def open(self):
-        """Start the bar and its clock (called when the compiled run starts)."""
-        self.bar = tqdm(total=self.total, desc=self.label, unit="it", disable=not self.enabled,
-                        dynamic_ncols=True, file=sys.stdout)
-        self.start = time.perf_counter()
+    def open(self, done: int = 0, elapsed: float = 0.0):
+        """Start the bar and its clock (when the compiled run starts; a resumed run starts
+        with ``done`` iterations a seed behind it, ``elapsed`` seconds in)."""
+        self.bar = tqdm(total=self.total, initial=done * self.total // max(self.iterations, 1), desc=self.label,
+                        unit="it", disable=not self.enabled, dynamic_ncols=True, file=sys.stdout)
+        self.start = time.perf_counter() - elapsed
 
     def __call__(self, metrics):
         self.steps += self.batch_size
@@ -104,23 +160,22 @@ class Progress:
         self.bar.close()
 
 
-def lower_seeds(cfg: config_lib.TrainConfig, seeds: list[int], tracker: Progress):
-    """The program that trains all ``seeds`` of one config at once (``vmap`` over keys), lowered."""
-    return jax.jit(jax.vmap(ppo.make_train(cfg, progress=tracker))).lower(ppo.seed_keys(seeds))
-
-
-def run_seeds(cfg: config_lib.TrainConfig, seeds: list[int], program: compilation.Compiled, tracker: Progress):
-    """Run a compiled :func:`lower_seeds` program; returns metrics and timings."""
-    tracker.open()
-    t0 = time.perf_counter()
-    _, metrics = program.executable(ppo.seed_keys(seeds))
-    metrics = jax.tree.map(np.asarray, jax.block_until_ready(metrics))
-    run_s = time.perf_counter() - t0
-    tracker.close()
+def run_seeds(cfg: config_lib.TrainConfig, run: runs.ResumableRun, programs: dict, tracker: Progress):
+    """Train (or finish) all seeds of one config; returns metrics and timings."""
+    previous = run.checkpointer.latest_step() or 0
+    tracker.open(previous)
+    try:
+        _, metrics = run.execute(programs)
+    finally:
+        tracker.close()
     memory = jax.devices()[0].memory_stats() or {}
-    metrics["wall_time_s"] = np.array([[tracker.wall_time.get(i, np.nan) for i in range(cfg.num_iterations)]] * len(seeds))
-    return metrics, {"lower_s": program.lower_s, "compile_s": program.compile_s, "run_s": run_s,
-                     "steps_per_s": len(seeds) * cfg.num_iterations * cfg.batch_size / run_s,
+    wall = np.array([tracker.wall_time.get(i, np.nan) for i in range(cfg.num_iterations)])
+    metrics["wall_time_s"] = np.broadcast_to(wall, metrics["iteration"].shape).copy()
+    lower_s = sum(p.lower_s for p in programs.values())
+    compile_s = sum(p.compile_s for p in programs.values())
+    return metrics, {"lower_s": lower_s, "compile_s": compile_s, "run_s": run.run_s,
+                     "resumed_at_iteration": previous or None,
+                     "steps_per_s": len(run.seeds) * cfg.num_iterations * cfg.batch_size / run.run_s,
                      "peak_device_bytes": memory.get("peak_bytes_in_use")}
 
 
@@ -136,63 +191,106 @@ def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
     return float(return_sums[-k:].sum() / episodes[-k:].sum())
 
 
+def fail(message: str) -> SystemExit:
+    return SystemExit(f"error: {message}")
+
+
+def prepare_out(args: Args, seeds: list[int]) -> Path:
+    """Create (or, with --resume, check) the output folder before anything compiles."""
+    out = args.out or Path("runs") / f"mujoco_delayed-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    study_file = out / "study.json"
+    identity = {"flags": args.identity(), "seeds": seeds}
+    if args.resume:
+        if not study_file.exists():
+            raise fail(f"--resume: {out} holds no study (no study.json) to resume")
+        saved = json.loads(study_file.read_text(encoding="utf-8"))
+        if saved != identity:
+            diff = sorted(k for k in set(saved["flags"]) | set(identity["flags"])
+                          if saved["flags"].get(k) != identity["flags"].get(k))
+            raise fail(f"--resume: {out} was written with different flags ({', '.join(diff) or 'seeds'}); "
+                       f"repeat the original flags or choose another --out")
+        return out
+    if study_file.exists() or (out / "results.jsonl").exists():
+        raise fail(f"{out} already holds a study; pass --resume to continue it or choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        report.write_atomic(study_file, json.dumps(identity, indent=1))
+    except OSError as e:
+        raise fail(f"cannot write to --out {out}: {e.strerror or e}") from None
+    return out
+
+
 def main(args: Args) -> Path:
-    if args.seeds < 1:
-        raise SystemExit("error: --seeds must be >= 1")
+    for name in ("seeds", "checkpoint_every"):
+        if getattr(args, name) < 1:
+            raise fail(f"--{name.replace('_', '-')} must be >= 1")
     if args.compile_workers is not None and args.compile_workers < 1:
-        raise SystemExit("error: --compile-workers must be >= 1")
+        raise fail("--compile-workers must be >= 1")
     try:  # validate every config before compiling anything
         configs = {(e, m): run_config(args, e, m) for e in args.envs for m in args.methods}
     except ValueError as e:
-        raise SystemExit(f"error: {e}") from None
-    out = args.out or Path("runs") / f"mujoco_delayed-{datetime.datetime.now():%Y%m%d-%H%M%S}"
-    if (out / "results.jsonl").exists():
-        raise SystemExit(f"error: {out} already holds results.jsonl; choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+        raise fail(str(e)) from None
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    out = prepare_out(args, seeds)
     info = report.environment_info()
     command = " ".join(["python", *sys.argv])
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
-    labels = {key: f"{key[0]}/{report.METHOD_NAMES[key[1]]}" for key in configs}
-    trackers = {key: Progress(cfg.num_iterations * len(seeds), cfg.batch_size, labels[key], args.progress)
-                for key, cfg in configs.items()}
-    workers = args.compile_workers or compilation.default_workers(len(configs))
-    print(f"compiling {len(configs)} programs on {workers} threads ...", flush=True)
+    records = report.read_records(out / "results.jsonl") if (out / "results.jsonl").exists() else []
+    finished = {(r["env"], r["method"]) for r in records}
+    todo = {key: cfg for key, cfg in configs.items() if key not in finished}
+    if finished:
+        print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")
+    labels = {key: f"{key[0]}/{report.METHOD_NAMES[key[1]]}" for key in todo}
+    trackers = {key: Progress(cfg.num_iterations, len(seeds), cfg.batch_size, labels[key], args.progress)
+                for key, cfg in todo.items()}
+    resumable = {key: runs.ResumableRun(cfg, seeds, out / "checkpoints" / f"{key[0]}-{key[1]}", args.checkpoint_every,
+                                        progress=trackers[key], meta={"env": key[0], "method": key[1]})
+                 for key, cfg in todo.items()}
+    workers = args.compile_workers or compilation.default_workers(2 * len(todo))
+    print(f"compiling {2 * len(todo)} programs on {workers} threads ...", flush=True)
     t0 = time.perf_counter()
-    programs = compilation.compile_all(
-        {key: functools.partial(lower_seeds, cfg, seeds, trackers[key]) for key, cfg in configs.items()}, workers
+    compiled = compilation.compile_all(
+        {(key, part): lower for key, run in resumable.items() for part, lower in run.lower().items()}, workers
     )
     print(f"compiled in {time.perf_counter() - t0:.1f} s", flush=True)
-    records = []
-    for (env, method), cfg in configs.items():
-        label = labels[env, method]
-        metrics, timing = run_seeds(cfg, seeds, programs[env, method], trackers[env, method])
-        peak = timing["peak_device_bytes"]
-        print(f"{label}: lower {timing['lower_s']:.1f} s, compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
-              f"{timing['steps_per_s']:,.0f} env steps/s"
-              + (f", peak device memory {peak / 2**30:.2f} GiB" if peak else ""))
-        batch = []
-        for i, seed in enumerate(seeds):
-            per_seed = {k: v[i] for k, v in metrics.items()}
-            batch.append({
-                "env": env, "method": method, "seed": seed, "budget": cfg.total_steps,
-                "final_return": final_return(per_seed["true_return_sum"], per_seed["episodes"]),
-                "true_returns": per_seed["true_return"], "delayed_returns": per_seed["delayed_return"],
-                "env_steps": per_seed["env_steps"],
-                "metrics": {k: v for k, v in per_seed.items() if k not in ("true_return", "delayed_return", "env_steps")},
-                "timing": timing, "config": dataclasses.asdict(cfg), "command": command, **info,
-            })
-        if not np.isfinite([r["final_return"] for r in batch]).all():
-            print(f"warning: {label}: some seed finished no episode; raise --total-steps or lower --episode-length")
-        report.append_records(out / "results.jsonl", batch)
-        records += batch
+    try:
+        for (env, method), cfg in todo.items():
+            label = labels[env, method]
+            programs = {part: compiled[(env, method), part] for part in ("init", "run")}
+            try:
+                metrics, timing = run_seeds(cfg, resumable[env, method], programs, trackers[env, method])
+            except health.NumericalError as e:
+                raise fail(f"{label}: {e}; the newest checkpoint under {out / 'checkpoints'} is intact") from None
+            peak = timing["peak_device_bytes"]
+            print(f"{label}: lower {timing['lower_s']:.1f} s, compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
+                  f"{timing['steps_per_s']:,.0f} env steps/s"
+                  + (f", peak device memory {peak / 2**30:.2f} GiB" if peak else "")
+                  + (f", {int(metrics['skipped_updates'][:, -1].sum())} skipped update(s)" if metrics["skipped_updates"][:, -1].any() else ""))
+            batch = []
+            for i, seed in enumerate(seeds):
+                per_seed = {k: v[i] for k, v in metrics.items()}
+                batch.append({
+                    "env": env, "method": method, "seed": seed, "budget": cfg.total_steps,
+                    "final_return": final_return(per_seed["true_return_sum"], per_seed["episodes"]),
+                    "true_returns": per_seed["true_return"], "delayed_returns": per_seed["delayed_return"],
+                    "env_steps": per_seed["env_steps"],
+                    "metrics": {k: v for k, v in per_seed.items() if k not in ("true_return", "delayed_return", "env_steps")},
+                    "timing": timing, "config": dataclasses.asdict(cfg), "command": command, **info,
+                })
+            if not np.isfinite([r["final_return"] for r in batch]).all():
+                print(f"warning: {label}: some seed finished no episode; raise --total-steps or lower --episode-length")
+            report.append_records(out / "results.jsonl", batch)
+            records += batch
+    finally:
+        for run in resumable.values():
+            run.close()
     table = report.results_table(records)
-    (out / "table.md").write_text(
+    report.write_atomic(
+        out / "table.md",
         f"# Delayed-reward MuJoCo (delay {args.delay}), final true return\n\n"
         f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
         f"jax {info['versions']['jax']}.  \nCells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
         + table,
-        encoding="utf-8",
     )
     report.plot_curves(records, out / "curves.png")
     print(table)

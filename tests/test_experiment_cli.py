@@ -47,7 +47,7 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
     # Rerunning into the same folder is refused, and nothing is overwritten.
     before = (out / "results.jsonl").read_bytes()
     again = run_cli("--total-steps", str(BUDGET), "--seeds", "1", "--out", str(out))
-    assert again.returncode != 0 and "already holds results" in again.stderr
+    assert again.returncode != 0 and "already holds a study" in again.stderr
     assert (out / "results.jsonl").read_bytes() == before
 
 
