@@ -2,6 +2,7 @@
 
     python benchmarks/train_throughput.py                                  # CPU, small
     python benchmarks/train_throughput.py --preset brax --env halfcheetah --seeds 8   # one GPU
+    python benchmarks/train_throughput.py --preset brax --env halfcheetah --devices 4 # 4 GPUs
 
 Same env, batch and budget for every method, measured in one run: compile time (reported
 apart), run time, env steps/s and peak device memory; then the shaping overhead (dcn / none
@@ -22,7 +23,7 @@ import jax
 import tyro
 
 from dcnjax import config as config_lib
-from dcnjax import compilation, ppo, report
+from dcnjax import compilation, devices, ppo, report
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
@@ -39,12 +40,15 @@ class Args:
     """Iterations (batches) per run, the warm-up included."""
     seeds: int = 4
     """Seeds of the vmapped run (and sequential runs it is compared with)."""
+    devices: int = 1
+    """Also run dcn data-parallel on this many devices with devices × num_envs envs (weak
+    scaling), for the scaling efficiency steps/s(N devices) / (N × steps/s(1 device))."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
 
 
-def lower(cfg: config_lib.TrainConfig, seeds: int):
-    train = ppo.make_train(cfg)
+def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
+    train = ppo.make_train(cfg, mesh=mesh)
     if seeds > 1:
         return jax.jit(jax.vmap(train)).lower(ppo.seed_keys(range(seeds)))
     return jax.jit(train).lower(jax.random.PRNGKey(0))
@@ -75,7 +79,14 @@ def main(args: Args) -> None:
     runs = {method: (dataclasses.replace(base, shaping=method), 1) for method in ("none", "gcn", "dcn")}
     vmapped_name = f"dcn, {args.seeds} seeds vmapped"
     runs[vmapped_name] = (dataclasses.replace(base, shaping="dcn"), args.seeds)
-    programs = compilation.compile_all({name: functools.partial(lower, *run) for name, run in runs.items()})
+    meshes = {}
+    if args.devices > 1:
+        parallel_name = f"dcn, {args.devices} devices × {base.num_envs} envs"
+        runs[parallel_name] = (dataclasses.replace(base, shaping="dcn", num_envs=args.devices * base.num_envs), 1)
+        meshes[parallel_name] = devices.env_mesh(args.devices)
+    programs = compilation.compile_all(
+        {name: functools.partial(lower, *run, meshes.get(name)) for name, run in runs.items()}
+    )
     rows = {}
     for name, (cfg, seeds) in runs.items():
         rows[name] = measure(cfg, seeds, programs[name])
@@ -91,13 +102,16 @@ def main(args: Args) -> None:
     lines.append("")
     lines.append(f"dcn / none steps/s: **{overhead:.2f}**; gcn / none: {rows['gcn']['steps_per_s'] / rows['none']['steps_per_s']:.2f}; "
                  f"{args.seeds} vmapped dcn seeds over {args.seeds} sequential runs (aggregate steps/s): **{gain:.2f}×**")
+    if args.devices > 1:
+        efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
+        lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
     table = "\n".join(lines)
     print(table)
     if args.record:
         report.append_benchmark(
             RESULTS, "train_throughput.py",
             f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
-            f"{base.num_iterations} iterations (one a warm-up), one run each; the four programs "
+            f"{base.num_iterations} iterations (one a warm-up), one run each; the programs "
             f"compile in parallel threads before any runs (so compile times overlap).",
             table,
         )

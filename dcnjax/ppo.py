@@ -21,6 +21,10 @@ given, streamed to the host with ``jax.debug.callback`` without leaving the comp
 Every iteration checks its inputs, losses, gradients, potentials and PageRank for NaN/inf in
 the program and skips (or stops on) a bad update: see :mod:`dcnjax.health`.
 
+With a ``mesh`` (:func:`dcnjax.devices.env_mesh`), the environments, rollout and PPO batch are
+split over several devices and everything else is replicated; XLA's SPMD partitioner averages
+the gradients and sums the graph's counts across devices (:mod:`dcnjax.devices`).
+
 For checkpointing, :func:`make_trainer` exposes the same loop in parts: ``init(key)`` and
 ``run(state, start, length)``, ``length`` iterations from iteration ``start`` (iterations past
 the budget are no-ops, so one compiled ``run`` serves every chunk of a run). A run in chunks
@@ -33,6 +37,7 @@ is broken on JAX >= 0.10).
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -45,6 +50,7 @@ from brax.training import types as brax_types
 from flax import struct
 
 from dcnjax import envs as dcn_envs
+from dcnjax import devices as devices_lib
 from dcnjax import graph as graph_lib
 from dcnjax import health
 from dcnjax import shaping as shaping_lib
@@ -150,12 +156,13 @@ def make_train(
     *,
     env=None,
     progress: ProgressFn | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
     """Build ``train(key) -> (final TrainState, per-iteration metrics)`` for ``config``.
 
     The arguments are :func:`make_trainer`'s; this is its ``train``.
     """
-    return make_trainer(config, env=env, progress=progress).train
+    return make_trainer(config, env=env, progress=progress, mesh=mesh).train
 
 
 def make_trainer(
@@ -163,6 +170,7 @@ def make_trainer(
     *,
     env=None,
     progress: ProgressFn | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> Trainer:
     """Build the run's parts: ``init(key) -> state``, ``run(state, start, length) -> (state,
     metrics)`` and ``train(key) = run(init(key), 0, num_iterations)``.
@@ -179,10 +187,17 @@ def make_trainer(
         ``info['true_reward']``.
       progress: optional host function called once per iteration (per seed under ``vmap``)
         with a dict of scalar metrics; it must not block for long.
+      mesh: optional one-axis (``"envs"``) device mesh to split the environments over
+        (data parallelism, see :mod:`dcnjax.devices`); ``num_envs`` and the minibatch size must
+        be divisible by its size.
 
     ``key`` is a raw ``jax.random.PRNGKey`` (Brax's environments expect that form). The
     returned metrics are arrays of shape ``(num_iterations,)``, one entry per iteration.
     """
+    if mesh is not None:
+        devices_lib.check_mesh(mesh, config.num_envs)
+        devices_lib.check_mesh(mesh, config.batch_size // config.num_minibatches)
+    split = functools.partial(devices_lib.split_envs, mesh=mesh)
     base_env = env if env is not None else dcn_envs.make_env(
         config.env, delay=config.delay, episode_length=config.episode_length
     )
@@ -247,7 +262,7 @@ def make_trainer(
             opt_state=optimizer.init(params),
             normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
             shaping=shaping_state,
-            env_state=train_env.reset(k_env),
+            env_state=split(train_env.reset(k_env)),
             key=key,
             env_steps=jnp.zeros((), jnp.int32),
             episode_true=zeros,
@@ -263,14 +278,14 @@ def make_trainer(
     def rollout(ts: TrainState, key):
         """Collect one batch; the auto-reset start states are drawn afresh for this batch."""
         k_reset, key = jax.random.split(key)
-        env_state = dcn_envs.refresh_reset_states(train_env, ts.env_state, k_reset)
+        env_state = split(dcn_envs.refresh_reset_states(train_env, ts.env_state, k_reset))
 
         def step(carry, k):
             env_state, ep_true, ep_delayed, done_true, done_delayed, done_count = carry
             logits = policy_logits(ts.params, ts.normalizer, env_state.obs)
             raw = dist.sample_no_postprocessing(logits, k)
             log_prob = dist.log_prob(logits, raw)
-            next_state = train_env.step(env_state, dist.postprocess(raw))
+            next_state = split(train_env.step(env_state, dist.postprocess(raw)))
             done = next_state.done
             truncated = next_state.info["truncation"]
             true_r = next_state.info["true_reward"]
@@ -292,7 +307,7 @@ def make_trainer(
                 terminated=done * (1 - truncated),
                 done=done,
             )
-            return carry, record
+            return carry, split(record)
 
         zero = jnp.zeros(())
         init_carry = (env_state, ts.episode_true, ts.episode_delayed, zero, zero, zero)
@@ -385,6 +400,7 @@ def make_trainer(
             k_perm, k_loss = jax.random.split(k)
             perm = jax.random.permutation(k_perm, config.batch_size)
             shuffled = jax.tree.map(lambda x: x[perm].reshape((config.num_minibatches, minibatch) + x.shape[1:]), batch)
+            shuffled = split(shuffled, axis=1)
             keys = jax.random.split(k_loss, config.num_minibatches)
             return jax.lax.scan(minibatch_step, carry, (shuffled, keys))
 
@@ -425,7 +441,7 @@ def make_trainer(
             "obs": flat(traj.obs), "raw_action": flat(traj.raw_action), "log_prob": flat(traj.log_prob),
             "advantage": flat(advantage), "target": flat(targets), "shaped_target": flat(shaped_targets),
         }
-        updated, ppo_info = ppo_update(ts, batch, k_ppo)
+        updated, ppo_info = ppo_update(ts, split(batch), k_ppo)
         ok.update(PPO_loss=health.all_finite(ppo_info), PPO_gradients=health.all_finite(updated.params, updated.opt_state))
         keep = ok["observation"] & ok["reward"] & ok["PPO_loss"] & ok["PPO_gradients"]
         ts = ts.replace(

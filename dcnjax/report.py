@@ -35,6 +35,7 @@ def environment_info() -> dict:
         "host": platform.node(),
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
+        "xla_flags": os.environ.get("XLA_FLAGS"),
         "versions": {p: version(p) for p in ("dcnjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax")},
     }
 
@@ -46,9 +47,10 @@ def append_benchmark(path: Path, script: str, details: str, table: str) -> None:
     import time
 
     info = environment_info()
+    xla_flags = f"XLA_FLAGS={os.environ['XLA_FLAGS']} " if os.environ.get("XLA_FLAGS") else ""
     header = (
         f"\n## {script} — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
-        f"Command: `python {' '.join(sys.argv)}`  \n"
+        f"Command: `{xla_flags}python {' '.join(sys.argv)}`  \n"
         f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
         f"jaxlib {info['versions']['jaxlib']}; {details}\n\n"
     )
