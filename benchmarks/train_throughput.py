@@ -8,8 +8,9 @@ Same env, batch and budget for every method, measured in one run: compile time (
 apart), run time, env steps/s and peak device memory; then the shaping overhead (dcn / none
 steps/s) and the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the
 same number of sequential single-seed runs (aggregate steps/s ratio; the sequential time is
-the single-seed run's time times ``--seeds``). Prints a table and appends it to
-benchmarks/RESULTS.md.
+the single-seed run's time times ``--seeds``). Each program is called twice and the figures are
+the second call's (the first also pays one-time costs; its time is shown too). Prints a table
+and appends it to benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -57,11 +58,15 @@ def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
 def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compiled) -> dict:
     keys = ppo.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
     t0 = time.perf_counter()
+    jax.block_until_ready(program.executable(keys))  # the first call also pays one-time costs
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
     jax.block_until_ready(program.executable(keys))
     run_s = time.perf_counter() - t0
     memory = jax.devices()[0].memory_stats() or {}
     return {
         "compile_s": program.lower_s + program.compile_s,
+        "first_s": first_s,
         "run_s": run_s,
         "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
         "peak_gib": memory.get("peak_bytes_in_use", 0) / 2**30 or None,
@@ -94,9 +99,11 @@ def main(args: Args) -> None:
     vmapped = rows[vmapped_name]
 
     fmt = lambda v: "–" if v is None else f"{v:.2f}"
-    lines = ["| run | lower + compile s | run s | env steps/s | peak device GiB |", "|---|---|---|---|---|"]
+    lines = ["| run | lower + compile s | first call s | run s (second call) | env steps/s | peak device GiB |",
+             "|---|---|---|---|---|---|"]
     for name, r in rows.items():
-        lines.append(f"| {name} | {r['compile_s']:.1f} | {r['run_s']:.2f} | {r['steps_per_s']:,.0f} | {fmt(r['peak_gib'])} |")
+        lines.append(f"| {name} | {r['compile_s']:.1f} | {r['first_s']:.2f} | {r['run_s']:.2f} "
+                     f"| {r['steps_per_s']:,.0f} | {fmt(r['peak_gib'])} |")
     overhead = rows["dcn"]["steps_per_s"] / rows["none"]["steps_per_s"]
     gain = vmapped["steps_per_s"] / rows["dcn"]["steps_per_s"]
     lines.append("")
@@ -111,7 +118,7 @@ def main(args: Args) -> None:
         report.append_benchmark(
             RESULTS, "train_throughput.py",
             f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
-            f"{base.num_iterations} iterations (one a warm-up), one run each; the programs "
+            f"{base.num_iterations} iterations (one a warm-up); each program is called twice and steps/s are the second call's; the programs "
             f"compile in parallel threads before any runs (so compile times overlap).",
             table,
         )

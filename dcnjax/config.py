@@ -156,7 +156,9 @@ def validate(c: TrainConfig) -> None:
             )
         if c.graph_mode == "abstract" and c.graph_assignment == "simhash" and c.graph_nodes & (c.graph_nodes - 1):
             raise ValueError(f"graph_assignment='simhash' needs graph_nodes to be a power of two, got {c.graph_nodes}")
-        c.shaping_config  # validates μ, η, the operator variant, the potential and the labels
+    # μ, η, the operator variant, the potential and the labels: checked for every method, so a
+    # config is valid or not whatever its `shaping`.
+    c.shaping_config
 
 
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one

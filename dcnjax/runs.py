@@ -70,11 +70,10 @@ class ResumableRun:
             "run": lambda: self._run.lower(template, jax.ShapeDtypeStruct((), jnp.int32), self.length),
         }
 
-    def execute(self, programs: dict[str, compilation.Compiled] | None = None, *, on_chunk: Callable | None = None):
+    def execute(self, programs: dict[str, compilation.Compiled] | None = None):
         """Train to the budget from the newest checkpoint (or from scratch).
 
-        ``programs`` are the compiled :meth:`lower` programs (compiled here if omitted);
-        ``on_chunk(iterations_done)`` is called after each checkpoint. Returns ``(state,
+        ``programs`` are the compiled :meth:`lower` programs (compiled here if omitted). Returns ``(state,
         metrics)``: the final (vmapped) state and every iteration's metrics, arrays of shape
         ``(seeds, num_iterations)``. ``self.run_s`` is then the run's seconds of training,
         earlier sessions' included.
@@ -98,8 +97,6 @@ class ResumableRun:
             history = {k: np.concatenate([history[k], v], axis=1) if k in history else v for k, v in metrics.items()}
             done += metrics["iteration"].shape[1]
             self.checkpointer.save(done, state, history, {**self.meta, "run_s": run_s})
-            if on_chunk is not None:
-                on_chunk(done)
         self.run_s = run_s
         return state, history
 

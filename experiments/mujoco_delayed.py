@@ -226,6 +226,13 @@ def main(args: Args) -> Path:
             raise fail(f"--{name.replace('_', '-')} must be >= 1")
     if args.compile_workers is not None and args.compile_workers < 1:
         raise fail("--compile-workers must be >= 1")
+    if args.seed_start < 0:
+        raise fail("--seed-start must be >= 0")
+    for name in ("envs", "methods"):
+        if not getattr(args, name):
+            raise fail(f"--{name} needs at least one value")
+        if len(set(getattr(args, name))) < len(getattr(args, name)):
+            raise fail(f"--{name} lists a value twice: {' '.join(getattr(args, name))}")
     try:  # validate every config before compiling anything
         configs = {(e, m): run_config(args, e, m) for e in args.envs for m in args.methods}
     except ValueError as e:
