@@ -307,3 +307,26 @@ def test_appends_are_atomic(tmp_path, monkeypatch):
         report.append_records(path, [{"a": 4}])
     assert path.read_bytes() == before  # untouched, not truncated
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.jsonl"]  # no temporary left
+
+
+def test_a_checkpoint_write_cut_short_leaves_the_previous_one_usable(tmp_path):
+    """Orbax writes into a temporary folder and renames it when complete: a write killed
+    midway leaves such a folder behind, which is never taken for a checkpoint."""
+    state = {"w": jnp.arange(6.0).reshape(2, 3), "key": jax.random.PRNGKey(3), "empty": jnp.zeros((0, 4))}
+    ckpt = checkpoint.Checkpointer(tmp_path)
+    ckpt.save(3, state, {"loss": np.ones((2, 3))}, {"run": "a"})
+    partial = tmp_path / "4.orbax-checkpoint-tmp-1765000000"  # what a killed save leaves
+    partial.mkdir()
+    (partial / "state").mkdir()
+    (partial / "state" / "half-written").write_bytes(b"\x00" * 10)
+    again = checkpoint.Checkpointer(tmp_path)
+    assert again.latest_step() == 3
+    restored, history, meta = again.restore(jax.eval_shape(lambda: state))
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
+        np.testing.assert_array_equal(a, b)
+    assert restored["empty"].shape == (0, 4) and meta["run"] == "a" and history["loss"].shape == (2, 3)
+    # A different structure is refused.
+    with pytest.raises(ValueError, match="different"):
+        again.restore(jax.eval_shape(lambda: {**state, "w": jnp.zeros((3, 3))}))
+    for c in (ckpt, again):
+        c.close()
