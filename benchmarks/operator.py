@@ -91,10 +91,9 @@ def bandwidths(repeats: int) -> tuple[float, float]:
     return 2 * x.nbytes / (copy_ms / 1e3), x.nbytes / (read_ms / 1e3)
 
 
-def compiled_sparse_pagerank(S, init, mu: float, tol: float, check_every: int, cusparse: bool):
-    """PageRank of a BCOO matrix, compiled ahead of time with or without jax's cuSPARSE
+def compiled_with_cusparse(fn, S, init, cusparse: bool):
+    """The jitted ``fn`` compiled ahead of time for a BCOO ``S``, with or without jax's cuSPARSE
     lowering (the flag is read when lowering, so each variant gets its own executable)."""
-    fn = jax.jit(lambda S, init: dcnjax.pagerank(S, mu, tol=tol, init=init, max_iters=100_000, check_every=check_every))
     previous = jax.config.jax_bcoo_cusparse_lowering
     jax.config.update("jax_bcoo_cusparse_lowering", cusparse)
     try:
@@ -172,7 +171,7 @@ def main(args: Args) -> None:
         S_next = sparse.BCOO.fromdense(P_next)
         sparse_ms = []
         for cusparse in sparse_variants:
-            fn = compiled_sparse_pagerank(S_next, prev.pi, args.mu, args.tol, args.check_every, cusparse)
+            fn = compiled_with_cusparse(pagerank, S_next, prev.pi, cusparse)
             ms, out = timed(fn, S_next, prev.pi, repeats=args.repeats)
             sparse_ms.append(ms)
             assert float(jnp.abs(out.pi - warm.pi).sum()) < 10 * args.tol * (1 - args.mu) / args.mu
@@ -211,16 +210,13 @@ def main(args: Args) -> None:
             f"| {r['each_ms']:.3f} ({r['each_iters']}) | {' / '.join(f'{ms:.3f}' for ms in r['sparse_ms'])} "
             f"| {r['build_ms']:.3f} | {r['dcn_ms']:.3f} | {fmt(r['nx_ms'], '.1f')} | {fmt(r['scipy_ms'], '.1f')} |"
         )
-    table = "\n".join(lines)
-    print(table)
-    if args.record:
-        report.append_benchmark(
-            RESULTS, "operator.py",
-            f"μ = {args.mu}, tol = {args.tol}, convergence tested every {args.check_every} steps; "
-            f"bandwidth {copy_bw / 1e9:.1f} GB/s copy (read + write), {read_bw / 1e9:.1f} GB/s read-only sum. "
-            f"Median of {args.repeats}. × floor = time / (iterations · n² · 4 B / the faster of the two).",
-            table,
-        )
+    report.record_benchmark(
+        RESULTS, "operator.py",
+        f"μ = {args.mu}, tol = {args.tol}, convergence tested every {args.check_every} steps; "
+        f"bandwidth {copy_bw / 1e9:.1f} GB/s copy (read + write), {read_bw / 1e9:.1f} GB/s read-only sum. "
+        f"Median of {args.repeats}. × floor = time / (iterations · n² · 4 B / the faster of the two).",
+        "\n".join(lines), append=args.record,
+    )
 
 
 if __name__ == "__main__":

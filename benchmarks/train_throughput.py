@@ -112,16 +112,13 @@ def main(args: Args) -> None:
     if args.devices > 1:
         efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
-    table = "\n".join(lines)
-    print(table)
-    if args.record:
-        report.append_benchmark(
-            RESULTS, "train_throughput.py",
-            f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
-            f"{base.num_iterations} iterations (one a warm-up); each program is called twice and steps/s are the second call's; the programs "
-            f"compile in parallel threads before any runs (so compile times overlap).",
-            table,
-        )
+    report.record_benchmark(
+        RESULTS, "train_throughput.py",
+        f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
+        f"{base.num_iterations} iterations (one a warm-up); each program is called twice and steps/s are the "
+        f"second call's; the programs compile in parallel threads before any runs (so compile times overlap).",
+        "\n".join(lines), append=args.record,
+    )
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ as a bit mask, the metric ``nonfinite``. What happens to the bad update is the c
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -50,12 +50,18 @@ def all_finite(*trees: Any) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def mask(**ok: jax.Array) -> jax.Array:
-    """The ``nonfinite`` bit mask (int32) of the quantities whose ``ok`` flag is false."""
+def mask(ok: Mapping[str, jax.Array]) -> jax.Array:
+    """The ``nonfinite`` bit mask (int32) of the quantities (names of :data:`QUANTITIES`) whose
+    ``ok`` flag is false."""
     code = jnp.zeros((), jnp.int32)
     for name, flag in ok.items():
-        code = code | jnp.where(flag, 0, BITS[name.replace("_", " ")])
+        code = code | jnp.where(flag, 0, BITS[name])
     return code
+
+
+def all_ok(ok: Mapping[str, jax.Array], names) -> jax.Array:
+    """True where every flag of ``names`` in ``ok`` is."""
+    return jnp.all(jnp.stack([ok[name] for name in names]))
 
 
 def select(ok: jax.Array, new: Any, old: Any) -> Any:

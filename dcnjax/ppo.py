@@ -364,9 +364,9 @@ def make_trainer(
         }
         converged = pr.residual <= sconfig.tol if sconfig.operator == "dcn" and sconfig.solver == "power" else True
         ok = {
-            "PageRank_residual": health.all_finite(pr) & converged,
-            "DCN_loss": health.all_finite(parts),
-            "DCN_parameters": health.all_finite(state.params, state.opt_state),
+            "PageRank residual": health.all_finite(pr) & converged,
+            "DCN loss": health.all_finite(parts),
+            "DCN parameters": health.all_finite(state.params, state.opt_state),
             "potentials": health.all_finite(node_phi, F),
         }
         return state, F, stats, ok
@@ -425,7 +425,7 @@ def make_trainer(
             shaping_state, F, shaping_stats, shaping_ok = update_shaping(ts.shaping, traj, normalizer, index)
             ok.update(shaping_ok)
             # A bad shaping update is discarded whole (graph, DCN, ξ, Φ) and shapes nothing.
-            keep = ok["observation"] & ok["reward"] & jnp.all(jnp.stack(list(shaping_ok.values())))
+            keep = health.all_ok(ok, ("observation", "reward", *shaping_ok))
             ts = ts.replace(shaping=health.select(keep, shaping_state, ts.shaping))
             F = jnp.where(keep, F, 0.0)
             stats.update(shaping_stats, shaping_mean=jnp.mean(F), shaping_std=jnp.std(F))
@@ -442,19 +442,20 @@ def make_trainer(
             "advantage": flat(advantage), "target": flat(targets), "shaped_target": flat(shaped_targets),
         }
         updated, ppo_info = ppo_update(ts, split(batch), k_ppo)
-        ok.update(PPO_loss=health.all_finite(ppo_info), PPO_gradients=health.all_finite(updated.params, updated.opt_state))
-        keep = ok["observation"] & ok["reward"] & ok["PPO_loss"] & ok["PPO_gradients"]
+        ok.update({"PPO loss": health.all_finite(ppo_info),
+                   "PPO gradients": health.all_finite(updated.params, updated.opt_state)})
+        keep = health.all_ok(ok, ("observation", "reward", "PPO loss", "PPO gradients"))
         ts = ts.replace(
             params=health.select(keep, updated.params, ts.params),
             opt_state=health.select(keep, updated.opt_state, ts.opt_state),
         )
         stats.update(ppo_info)
-        return ts, stats, health.mask(**ok)
+        return ts, stats, health.mask(ok)
 
     def warm_up(ts: TrainState, traj: Rollout, index, k_ppo):
         """The first batch only primes the observation statistics (no update trains on raw
         observations); it counts towards the budget."""
-        return ts, {name: jnp.zeros(()) for name in LEARN_METRICS}, health.mask(**input_health(traj))
+        return ts, {name: jnp.zeros(()) for name in LEARN_METRICS}, health.mask(input_health(traj))
 
     def input_health(traj: Rollout) -> dict[str, jax.Array]:
         return {"observation": health.all_finite(traj.obs, traj.next_obs), "reward": health.all_finite(traj.reward)}
@@ -493,8 +494,8 @@ def make_trainer(
         return ts, stats
 
     def past_budget(ts: TrainState, index):
-        stats = jax.tree.map(jnp.zeros_like, jax.eval_shape(iteration, ts, index)[1])
-        return ts, {**stats, "iteration": index.astype(jnp.float32)}
+        # Every metric is a float32 scalar (lax.cond checks that this branch matches).
+        return ts, {**{name: jnp.zeros((), jnp.float32) for name in METRIC_NAMES}, "iteration": index.astype(jnp.float32)}
 
     def run(ts: TrainState, start, length: int) -> tuple[TrainState, Metrics]:
         def guarded(ts, index):

@@ -40,14 +40,18 @@ def environment_info() -> dict:
     }
 
 
-def append_benchmark(path: Path, script: str, details: str, table: str) -> None:
-    """Append a benchmark's table to ``path`` under a heading naming the script, the time, the
-    exact command, the device and the JAX versions (``details`` adds the run's settings)."""
+def record_benchmark(path: Path, script: str, details: str, table: str, *, append: bool = True) -> None:
+    """Print a benchmark's table and (with ``append``) add it to ``path`` under a heading naming
+    the script, the time, the exact command (with ``XLA_FLAGS`` if set), the device and the JAX
+    versions (``details`` adds the run's settings)."""
     import sys
     import time
 
+    print(table)
+    if not append:
+        return
     info = environment_info()
-    xla_flags = f"XLA_FLAGS={os.environ['XLA_FLAGS']} " if os.environ.get("XLA_FLAGS") else ""
+    xla_flags = f"XLA_FLAGS={info['xla_flags']} " if info["xla_flags"] else ""
     header = (
         f"\n## {script} — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
         f"Command: `{xla_flags}python {' '.join(sys.argv)}`  \n"

@@ -55,6 +55,7 @@ class ResumableRun:
         self.checkpointer = checkpoint.Checkpointer(directory)
         self.meta = dict(meta or {})
         self.keys = ppo.seed_keys(self.seeds)
+        self.run_s = 0.0  # seconds of training so far, set by execute
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
 

@@ -19,31 +19,28 @@ def is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
-def _real(name: str, value: Any) -> np.ndarray:
+def _real_scalar(name: str, value: Any) -> float:
     if isinstance(value, (bool, np.bool_)) or not np.issubdtype(np.asarray(value).dtype, np.number):
         raise ValueError(f"{name} must be a number, got {value!r}")
-    return np.asarray(value)
+    if np.shape(value) != ():
+        raise ValueError(f"{name} must be a scalar, got shape {np.shape(value)}")
+    return float(value)
 
 
 def check_open_unit_interval(name: str, value: Any) -> None:
     """Raise ``ValueError`` unless ``0 < value < 1`` (skipped for traced values)."""
     if not is_concrete(value):
         return
-    v = _real(name, value)
-    if v.shape != ():
-        raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
-    if not np.isfinite(v) or not 0.0 < float(v) < 1.0:
-        raise ValueError(f"{name} must lie in the open interval (0, 1), got {float(v)!r}")
+    v = _real_scalar(name, value)
+    if not (np.isfinite(v) and 0.0 < v < 1.0):
+        raise ValueError(f"{name} must lie in the open interval (0, 1), got {v!r}")
 
 
 def check_unit_interval(name: str, value: Any, *, closed_low: bool = True) -> None:
     """Raise ``ValueError`` unless ``value`` is in [0, 1] (or (0, 1] with ``closed_low=False``)."""
     if not is_concrete(value):
         return
-    v = _real(name, value)
-    if v.shape != ():
-        raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
-    v = float(v)
+    v = _real_scalar(name, value)
     low_ok = v >= 0.0 if closed_low else v > 0.0
     if not (np.isfinite(v) and low_ok and v <= 1.0):
         interval = "[0, 1]" if closed_low else "(0, 1]"

@@ -136,20 +136,19 @@ class Progress:
         self.returns: dict[int, float] = {}
         self.wall_time: dict[int, float] = {}  # seconds from the run's start to each iteration's end
 
-    def open(self, done: int = 0, elapsed: float = 0.0):
-        """Start the bar and its clock (when the compiled run starts; a resumed run starts
-        with ``done`` iterations a seed behind it, ``elapsed`` seconds in)."""
-        self.bar = tqdm(total=self.total, initial=done * self.total // max(self.iterations, 1), desc=self.label,
+    def open(self, done: int = 0):
+        """Start the bar and its clock when the compiled run starts (a resumed run with ``done``
+        iterations a seed behind it; its clock restarts)."""
+        self.bar = tqdm(total=self.total, initial=done * self.total // self.iterations, desc=self.label,
                         unit="it", disable=not self.enabled, dynamic_ncols=True, file=sys.stdout)
-        self.start = time.perf_counter() - elapsed
+        self.start = time.perf_counter()
 
     def __call__(self, metrics):
         self.steps += self.batch_size
-        ret = float(metrics["true_return"])
+        iteration, ret = int(metrics["iteration"]), float(metrics["true_return"])
         if np.isfinite(ret):
-            self.returns[int(metrics["iteration"])] = ret
+            self.returns[iteration] = ret
         elapsed = time.perf_counter() - self.start
-        iteration = int(metrics["iteration"])
         self.wall_time[iteration] = max(self.wall_time.get(iteration, 0.0), elapsed)
         self.bar.update(1)
         if self.bar.n % 10 == 0:

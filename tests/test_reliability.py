@@ -116,13 +116,36 @@ def test_unconverged_pagerank_is_flagged():
 def test_health_helpers():
     assert bool(health.all_finite({"a": jnp.ones(3), "k": jnp.arange(2)}))
     assert not bool(health.all_finite([jnp.ones(3), jnp.array([1.0, jnp.inf])]))
-    code = int(health.mask(reward=jnp.asarray(False), PPO_loss=jnp.asarray(True), DCN_loss=jnp.asarray(False)))
+    no, yes = jnp.asarray(False), jnp.asarray(True)
+    code = int(health.mask({"reward": no, "PPO loss": yes, "DCN loss": no}))
     assert health.describe(code) == ["reward", "DCN loss"]
+    assert bool(health.all_ok({"reward": yes, "DCN loss": no}, ["reward"]))
+    assert not bool(health.all_ok({"reward": yes, "DCN loss": no}, ["reward", "DCN loss"]))
     assert health.first_failure(np.zeros((2, 4))) is None
     assert health.first_failure(np.array([[0, 0, 2, 1], [0, 4, 0, 0]])) == (1, ["PageRank residual"])
 
 
 # ---- checkpoint and exact resume ----------------------------------------------------------
+
+def test_a_run_in_chunks_is_the_same_run():
+    """``run`` in chunks of 4 (the last one past the budget by 2, whose iterations are no-ops)
+    computes bit for bit what ``train`` does: states and every metric."""
+    trainer = ppo.make_trainer(FAST)
+    key = jax.random.PRNGKey(11)
+    whole_state, whole = jax.jit(trainer.train)(key)
+    run = jax.jit(trainer.run, static_argnums=2)
+    state, chunks = jax.jit(trainer.init)(key), []
+    for start in (0, 4):
+        state, metrics = run(state, start, 4)
+        chunks.append(metrics)
+    assert [float(i) for i in chunks[1]["iteration"]] == [4, 5, 6, 7]
+    assert all(float(v) == 0 for name, m in chunks[1].items() if name != "iteration" for v in m[2:])
+    for name in whole:
+        joined = np.concatenate([c[name] for c in chunks])[: trainer.num_iterations]
+        np.testing.assert_array_equal(joined, whole[name], err_msg=name)
+    for a, b in zip(jax.tree.leaves(whole_state), jax.tree.leaves(state)):
+        np.testing.assert_array_equal(a, b)
+
 
 STUDY = ["--envs", "fast", "--methods", "dcn", "--seeds", "2", "--total-steps", str(30 * 768),
          "--episode-length", "40", "--delay", "5", "--checkpoint-every", "1", "--no-progress"]
