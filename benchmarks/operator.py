@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 from jax.experimental import sparse
+from timing import bandwidths, timed
 
 import dcnjax
 from dcnjax import report
@@ -69,26 +70,6 @@ def transition_graph(n: int, family: str, seed: int = 0) -> np.ndarray:
     else:
         raise ValueError(f"unknown graph family {family!r}; valid: expander, chain")
     return A
-
-
-def timed(fn, *args, repeats: int):
-    """Median wall time in ms of ``fn(*args)`` (compiled and warmed up first), and its result."""
-    out = jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times)), out
-
-
-def bandwidths(repeats: int) -> tuple[float, float]:
-    """Bytes per second moved by an elementwise copy (read + write) and by a read-only sum, each
-    over 1 GiB (large enough that dispatch overhead does not count)."""
-    x = jnp.ones((256 * 2**20,), jnp.float32)
-    copy_ms, _ = timed(jax.jit(lambda v: v * 1.0001 + 1.0), x, repeats=repeats)
-    read_ms, _ = timed(jax.jit(jnp.sum), x, repeats=repeats)
-    return 2 * x.nbytes / (copy_ms / 1e3), x.nbytes / (read_ms / 1e3)
 
 
 def compiled_with_cusparse(fn, S, init, cusparse: bool):

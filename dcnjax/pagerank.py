@@ -76,6 +76,27 @@ def fill_dangling_rows(P: jax.Array) -> jax.Array:
     return jnp.where(dangling, 1.0 / P.shape[0], P)
 
 
+def walk(P: jax.Array | sparse.BCOO):
+    """The map ``x ↦ x P`` of a row vector, prepared once for many applications.
+
+    Dense ``P`` is transposed once, behind an optimisation barrier so that XLA keeps the
+    transposed copy instead of folding the transpose back into the product: ``x P`` is then
+    the matrix–vector product ``Pᵀ x``, whose outputs are reductions along contiguous rows,
+    a faster kernel than the vector–matrix one (``benchmarks/power_step.py``). The copy costs
+    about two power steps' worth of memory traffic, once per solve. A ``BCOO`` ``P`` is used
+    as it is.
+    """
+    if isinstance(P, sparse.BCOO):
+        return lambda x: x @ P
+    PT = jax.lax.optimization_barrier(P.T)
+    return lambda x: jnp.dot(PT, x, precision=_HIGHEST)
+
+
+def _teleport(xP: jax.Array, mu) -> jax.Array:
+    y = (1.0 - mu) * xP
+    return y + (1.0 - jnp.sum(y)) / xP.shape[-1]
+
+
 def teleport_step(x: jax.Array, P: jax.Array | sparse.BCOO, mu) -> jax.Array:
     """One application of P_pr to a row vector on the simplex (SPEC item 2).
 
@@ -83,12 +104,7 @@ def teleport_step(x: jax.Array, P: jax.Array | sparse.BCOO, mu) -> jax.Array:
     spread uniformly: exactly ``x P_pr`` with dangling rows uniform, for ``Σ x = 1``.
     ``P`` is dense or a 2-D ``BCOO``.
     """
-    if isinstance(P, sparse.BCOO):
-        xP = x @ P
-    else:
-        xP = jnp.dot(x, P, precision=_HIGHEST)
-    y = (1.0 - mu) * xP
-    return y + (1.0 - jnp.sum(y)) / x.shape[-1]
+    return _teleport(walk(P)(x), mu)
 
 
 def pagerank(
@@ -145,6 +161,8 @@ def pagerank(
         total = jnp.sum(x0)
         x0 = jnp.where(total > 0, x0 / jnp.where(total > 0, total, 1.0), 1.0 / n)
 
+    product = walk(P)
+
     def cond(carry):
         _, k, residual = carry
         return (residual > tol) & (k < max_iters)
@@ -152,7 +170,7 @@ def pagerank(
     def step(carry, _):
         x, k, residual = carry
         active = k < max_iters
-        x_new = teleport_step(x, P, mu)
+        x_new = _teleport(product(x), mu)
         return (
             jnp.where(active, x_new, x),
             k + active.astype(k.dtype),

@@ -7,10 +7,11 @@ import jax.numpy as jnp
 import networkx as nx
 import numpy as np
 import pytest
+from conftest import float64, random_weighted, row_normalise, stationary_by_eigenvector
 from jax.experimental import sparse
 
 import dcnjax
-from conftest import float64, random_weighted, row_normalise, stationary_by_eigenvector
+from dcnjax.pagerank import walk
 
 MUS = (0.01, 0.15)
 
@@ -125,6 +126,17 @@ def test_dangling_rows_do_not_leak_mass():
     # All-dangling: the uniform distribution, after one step.
     result = dcnjax.pagerank(jnp.zeros((4, 4)), 0.01)
     np.testing.assert_allclose(result.pi, np.full(4, 0.25), atol=1e-7)
+
+
+def test_walk_is_the_row_vector_product():
+    """The transposed kernel computes x P, not x Pᵀ, dense or sparse, eager or jitted."""
+    with float64():
+        P = row_normalise(random_weighted(12, seed=3) + np.eye(12))
+        x = np.random.default_rng(0).dirichlet(np.ones(12))
+        assert np.abs(x @ P - x @ P.T).sum() > 1e-3  # the negative control can tell them apart
+        for matrix in (jnp.asarray(P), sparse.BCOO.fromdense(jnp.asarray(P))):
+            for product in (walk(matrix), jax.jit(lambda v, m=matrix: walk(m)(v))):
+                np.testing.assert_allclose(product(jnp.asarray(x)), x @ P, atol=1e-14, rtol=0)
 
 
 def test_jit_and_vmap_over_a_batch_of_graphs():
