@@ -5,8 +5,8 @@
     python benchmarks/train_throughput.py --preset brax --env halfcheetah --devices 4 # 4 GPUs
 
 Same env, batch and budget for every method, measured in one run: compile time (reported
-apart), run time, env steps/s and peak device memory; then the shaping overhead (dcn / none
-steps/s) and the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the
+apart), run time, env steps/s and the memory each compiled program needs (XLA's memory
+analysis: arguments, outputs, scratch); then the shaping overhead (dcn / none steps/s) and the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the
 same number of sequential single-seed runs (aggregate steps/s ratio; the sequential time is
 the single-seed run's time times ``--seeds``). Each program is called twice and the figures are
 the second call's (the first also pays one-time costs; its time is shown too). Prints a table
@@ -23,8 +23,9 @@ from pathlib import Path
 import jax
 import tyro
 
-from dcnjax import config as config_lib
 from dcnjax import compilation, devices, ppo, report
+from dcnjax import config as config_lib
+from dcnjax import graph as graph_lib
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
@@ -44,6 +45,9 @@ class Args:
     devices: int = 1
     """Also run dcn data-parallel on this many devices with devices × num_envs envs (weak
     scaling), for the scaling efficiency steps/s(N devices) / (N × steps/s(1 device))."""
+    compare_scatter: bool = False
+    """Also run dcn (single and vmapped) with the graph's statistics summed by scatter-adds
+    (``graph_accumulate="scatter"``, the CPU default) instead of the default for this device."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
 
@@ -63,13 +67,12 @@ def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compil
     t0 = time.perf_counter()
     jax.block_until_ready(program.executable(keys))
     run_s = time.perf_counter() - t0
-    memory = jax.devices()[0].memory_stats() or {}
     return {
         "compile_s": program.lower_s + program.compile_s,
         "first_s": first_s,
         "run_s": run_s,
         "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
-        "peak_gib": memory.get("peak_bytes_in_use", 0) / 2**30 or None,
+        "memory_gib": program.memory_bytes / 2**30,
     }
 
 
@@ -84,6 +87,10 @@ def main(args: Args) -> None:
     runs = {method: (dataclasses.replace(base, shaping=method), 1) for method in ("none", "gcn", "dcn")}
     vmapped_name = f"dcn, {args.seeds} seeds vmapped"
     runs[vmapped_name] = (dataclasses.replace(base, shaping="dcn"), args.seeds)
+    if args.compare_scatter:
+        scatter = dataclasses.replace(base, shaping="dcn", graph_accumulate="scatter")
+        runs["dcn, scatter graph sums"] = (scatter, 1)
+        runs[f"{vmapped_name}, scatter graph sums"] = (scatter, args.seeds)
     meshes = {}
     if args.devices > 1:
         parallel_name = f"dcn, {args.devices} devices × {base.num_envs} envs"
@@ -98,23 +105,26 @@ def main(args: Args) -> None:
         print(name, rows[name], flush=True)
     vmapped = rows[vmapped_name]
 
-    fmt = lambda v: "–" if v is None else f"{v:.2f}"
-    lines = ["| run | lower + compile s | first call s | run s (second call) | env steps/s | peak device GiB |",
+    lines = ["| run | lower + compile s | first call s | run s (second call) | env steps/s | program memory GiB |",
              "|---|---|---|---|---|---|"]
     for name, r in rows.items():
         lines.append(f"| {name} | {r['compile_s']:.1f} | {r['first_s']:.2f} | {r['run_s']:.2f} "
-                     f"| {r['steps_per_s']:,.0f} | {fmt(r['peak_gib'])} |")
+                     f"| {r['steps_per_s']:,.0f} | {r['memory_gib']:.2f} |")
     overhead = rows["dcn"]["steps_per_s"] / rows["none"]["steps_per_s"]
     gain = vmapped["steps_per_s"] / rows["dcn"]["steps_per_s"]
     lines.append("")
     lines.append(f"dcn / none steps/s: **{overhead:.2f}**; gcn / none: {rows['gcn']['steps_per_s'] / rows['none']['steps_per_s']:.2f}; "
                  f"{args.seeds} vmapped dcn seeds over {args.seeds} sequential runs (aggregate steps/s): **{gain:.2f}×**")
+    if args.compare_scatter:
+        single, batched = rows["dcn, scatter graph sums"], rows[f"{vmapped_name}, scatter graph sums"]
+        lines.append(f"\nwith scatter graph sums: dcn / none **{single['steps_per_s'] / rows['none']['steps_per_s']:.2f}**, "
+                     f"{args.seeds} vmapped over sequential **{batched['steps_per_s'] / single['steps_per_s']:.2f}×**")
     if args.devices > 1:
         efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
     report.record_benchmark(
         RESULTS, "train_throughput.py",
-        f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
+        f"{args.env}, preset {args.preset}, graph sums by {graph_lib.resolve_accumulation(base.graph_accumulate)}, {base.num_envs} envs × {base.unroll_length} steps, "
         f"{base.num_iterations} iterations (one a warm-up); each program is called twice and steps/s are the "
         f"second call's; the programs compile in parallel threads before any runs (so compile times overlap).",
         "\n".join(lines), append=args.record,

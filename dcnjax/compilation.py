@@ -23,6 +23,14 @@ class Compiled(NamedTuple):
     lower_s: float
     compile_s: float
 
+    @property
+    def memory_bytes(self) -> int:
+        """Device bytes the program needs, from XLA's memory analysis: arguments, outputs and
+        scratch, less donated (aliased) buffers. Unlike the device's ``peak_bytes_in_use``, a
+        process-wide running maximum, this is the program's own footprint."""
+        m = self.executable.memory_analysis()
+        return m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
+
 
 def default_workers(programs: int) -> int:
     """One compile thread per program, at most one per CPU core."""

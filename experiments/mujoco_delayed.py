@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 from typing import Literal
 
-import jax
 import numpy as np
 import tyro
 from tqdm import tqdm
@@ -167,7 +166,6 @@ def run_seeds(cfg: config_lib.TrainConfig, run: runs.ResumableRun, programs: dic
         _, metrics = run.execute(programs)
     finally:
         tracker.close()
-    memory = jax.devices()[0].memory_stats() or {}
     wall = np.array([tracker.wall_time.get(i, np.nan) for i in range(cfg.num_iterations)])
     metrics["wall_time_s"] = np.broadcast_to(wall, metrics["iteration"].shape).copy()
     lower_s = sum(p.lower_s for p in programs.values())
@@ -175,7 +173,7 @@ def run_seeds(cfg: config_lib.TrainConfig, run: runs.ResumableRun, programs: dic
     return metrics, {"lower_s": lower_s, "compile_s": compile_s, "run_s": run.run_s,
                      "resumed_at_iteration": previous or None,
                      "steps_per_s": len(run.seeds) * cfg.num_iterations * cfg.batch_size / run.run_s,
-                     "peak_device_bytes": memory.get("peak_bytes_in_use")}
+                     "program_bytes": max(p.memory_bytes for p in programs.values())}
 
 
 def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
@@ -267,10 +265,9 @@ def main(args: Args) -> Path:
                 metrics, timing = run_seeds(cfg, resumable[env, method], programs, trackers[env, method])
             except health.NumericalError as e:
                 raise fail(f"{label}: {e}; the newest checkpoint under {out / 'checkpoints'} is intact") from None
-            peak = timing["peak_device_bytes"]
             print(f"{label}: lower {timing['lower_s']:.1f} s, compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
                   f"{timing['steps_per_s']:,.0f} env steps/s"
-                  + (f", peak device memory {peak / 2**30:.2f} GiB" if peak else "")
+                  + f", program memory {timing['program_bytes'] / 2**30:.2f} GiB"
                   + (f", {int(metrics['skipped_updates'][:, -1].sum())} skipped update(s)" if metrics["skipped_updates"][:, -1].any() else ""))
             batch = []
             for i, seed in enumerate(seeds):

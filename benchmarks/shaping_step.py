@@ -1,0 +1,132 @@
+"""Benchmark: where one iteration's shaping time goes, stage by stage, for 1 and N vmapped seeds.
+
+    python benchmarks/shaping_step.py                                    # CPU, the cpu preset
+    python benchmarks/shaping_step.py --preset brax --obs-dim 17 --seeds 8   # a GPU (halfcheetah)
+
+The fused trainer's shaping update (``dcnjax/ppo.py``, per iteration) is: sum the batch into
+the graph, PageRank (warm-started) and the operator, ``dcn_steps`` Adam steps of the DCN
+loss, then the node potentials and the shaping reward of every transition. This times each
+stage alone, jitted, at a preset's shapes (num_envs × unroll_length transitions, graph_nodes
+nodes), on a synthetic experience stream (each env a random walk in observation space, sparse
+rewards; its graph already holds a few batches), for one graph and for ``--seeds`` graphs under
+``jax.vmap`` as in a vmapped multi-seed run. The graph sums are timed both ways
+(``TransitionGraph.accumulate``: scatter-adds and one one-hot matrix product). Prints a table
+(ms per stage, and the vmapped/single ratio: ``--seeds`` means perfect amortisation's 1×
+would be the ideal, ``--seeds``× no gain) and appends it to RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import optax
+import tyro
+from timing import timed
+
+import dcnjax
+from dcnjax import config as config_lib
+from dcnjax import report
+from dcnjax import shaping as shaping_lib
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Shaping-stage benchmark."""
+
+    preset: str = "cpu"
+    obs_dim: int = 11
+    """Observation size (hopper 11, halfcheetah 17, ant 27 without contact forces)."""
+    seeds: int = 4
+    repeats: int = 7
+    record: bool = True
+    """Append the table to benchmarks/RESULTS.md."""
+
+
+def experience(key, T: int, E: int, d: int):
+    """``T`` steps of ``E`` random walks in R^d, rewards non-zero 5% of the time."""
+    k_start, k_steps, k_reward = jax.random.split(key, 3)
+    start = jax.random.normal(k_start, (E, d))
+    obs = start + 0.1 * jnp.cumsum(jax.random.normal(k_steps, (T + 1, E, d)), axis=0)
+    reward = jnp.where(jax.random.uniform(k_reward, (T, E)) < 0.05, 1.0, 0.0)
+    return obs[:-1], obs[1:], reward, jnp.zeros((T, E), bool)
+
+
+def main(args: Args) -> None:
+    cfg = config_lib.preset(args.preset, env="hopper")
+    sconfig = cfg.shaping_config
+    T, E, n = cfg.unroll_length, cfg.num_envs, cfg.graph_nodes
+    info = report.environment_info()
+    print(f"device {info['device']}, jax {info['versions']['jax']}; preset {args.preset}: "
+          f"{E} envs × {T} steps, {n} nodes, d = {args.obs_dim}, {cfg.dcn_steps} DCN steps")
+    optimizer = optax.adam(cfg.dcn_learning_rate)
+
+    def setup(key, accumulate):
+        k_graph, k_params, k_data = jax.random.split(key, 3)
+        graph = dcnjax.create_graph(n, args.obs_dim, key=k_graph, accumulate=accumulate)
+        for k in jax.random.split(k_data, 4):
+            graph = dcnjax.add_transitions(graph, *experience(k, T, E, args.obs_dim))
+        params = shaping_lib.init_params(k_params, graph, sconfig)
+        _, pr = shaping_lib.graph_operator(graph, sconfig)
+        batch = experience(jax.random.fold_in(key, 1), T, E, args.obs_dim)
+        return graph, params, pr.pi, batch
+
+    def graph_sums(graph, params, pi, batch):
+        return dcnjax.add_transitions(graph, *batch).counts
+
+    def operator(graph, params, pi, batch):
+        return shaping_lib.graph_operator(graph, sconfig, init=pi)
+
+    def dcn_training(graph, params, pi, batch):
+        M, _ = shaping_lib.graph_operator(graph, sconfig, init=pi)
+        loss = lambda p: shaping_lib.graph_loss(p, graph, M, sconfig).total
+
+        def adam_step(carry, _):
+            p, opt = carry
+            updates, opt = optimizer.update(jax.grad(loss)(p), opt, p)
+            return (optax.apply_updates(p, updates), opt), None
+
+        return jax.lax.scan(adam_step, (params, optimizer.init(params)), None, length=cfg.dcn_steps)[0][0]
+
+    def potentials_and_rewards(graph, params, pi, batch):
+        s, s_next, _, done = batch
+        M, pr = shaping_lib.graph_operator(graph, sconfig, init=pi)
+        phi = shaping_lib.node_potentials(params, graph, sconfig, operator=(M, pr))
+        return shaping_lib.shape(params, graph, s, s_next, gamma=cfg.gamma, terminated=done, config=sconfig, node_phi=phi)
+
+    stages = {
+        "graph sums, scatter": (graph_sums, "scatter"),
+        "graph sums, one-hot matmul": (graph_sums, "matmul"),
+        "PageRank + operator": (operator, "scatter"),
+        f"DCN training ({cfg.dcn_steps} Adam steps, operator included)": (dcn_training, "scatter"),
+        "potentials + shaping rewards (operator included)": (potentials_and_rewards, "scatter"),
+    }
+    keys = jax.random.split(jax.random.key(0), args.seeds)
+    rows = []
+    for name, (fn, accumulate) in stages.items():
+        single_inputs = jax.jit(setup, static_argnums=1)(keys[0], accumulate)
+        batched_inputs = jax.jit(jax.vmap(setup, in_axes=(0, None)), static_argnums=1)(keys, accumulate)
+        single_ms, out = timed(jax.jit(fn), *single_inputs, repeats=args.repeats)
+        batched_ms, _ = timed(jax.jit(jax.vmap(fn)), *batched_inputs, repeats=args.repeats)
+        if fn is operator:
+            name += f" ({int(out[1].iterations)} PageRank steps)"
+        rows.append((name, single_ms, batched_ms))
+        print(f"{name}: {single_ms:.3f} ms, {args.seeds} vmapped {batched_ms:.3f} ms", flush=True)
+
+    lines = [f"| stage | 1 seed ms | {args.seeds} seeds vmapped ms | ratio (1 = free, {args.seeds} = no gain) |",
+             "|---|---|---|---|"]
+    lines += [f"| {name} | {a:.3f} | {b:.3f} | {b / a:.2f} |" for name, a, b in rows]
+    report.record_benchmark(
+        RESULTS, "shaping_step.py",
+        f"preset {args.preset}: {E} envs × {T} steps a batch, {n} graph nodes, obs dim {args.obs_dim}, "
+        f"μ = {sconfig.mu}, PageRank warm-started, check every {sconfig.check_every}; median of {args.repeats}.",
+        "\n".join(lines), append=args.record,
+    )
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
