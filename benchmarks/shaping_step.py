@@ -8,11 +8,10 @@ the graph, PageRank (warm-started) and the operator, ``dcn_steps`` Adam steps of
 loss, then the node potentials and the shaping reward of every transition. This times each
 stage alone, jitted, at a preset's shapes (num_envs × unroll_length transitions, graph_nodes
 nodes), on a synthetic experience stream (each env a random walk in observation space, sparse
-rewards; its graph already holds a few batches), for one graph and for ``--seeds`` graphs under
-``jax.vmap`` as in a vmapped multi-seed run. The graph sums are timed both ways
-(``TransitionGraph.accumulate``: scatter-adds and one one-hot matrix product). Prints a table
-(ms per stage, and the vmapped/single ratio: ``--seeds`` means perfect amortisation's 1×
-would be the ideal, ``--seeds``× no gain) and appends it to RESULTS.md.
+rewards; its graph already holds four batches, PageRank warm-started from the third), for one graph and for ``--seeds`` graphs under
+``jax.vmap`` as in a vmapped multi-seed run. Prints a table (ms per stage, and the
+vmapped/single ratio: 1 means the extra seeds come free, ``--seeds`` no gain over running
+them one after another) and appends it to RESULTS.md.
 """
 
 from __future__ import annotations
@@ -65,13 +64,14 @@ def main(args: Args) -> None:
           f"{E} envs × {T} steps, {n} nodes, d = {args.obs_dim}, {cfg.dcn_steps} DCN steps")
     optimizer = optax.adam(cfg.dcn_learning_rate)
 
-    def setup(key, accumulate):
+    def setup(key):
         k_graph, k_params, k_data = jax.random.split(key, 3)
-        graph = dcnjax.create_graph(n, args.obs_dim, key=k_graph, accumulate=accumulate)
-        for k in jax.random.split(k_data, 4):
+        graph = dcnjax.create_graph(n, args.obs_dim, key=k_graph)
+        for i, k in enumerate(jax.random.split(k_data, 4)):
+            if i == 3:  # the warm start: PageRank of the graph one batch ago, as in the trainer
+                _, pr = shaping_lib.graph_operator(graph, sconfig)
             graph = dcnjax.add_transitions(graph, *experience(k, T, E, args.obs_dim))
         params = shaping_lib.init_params(k_params, graph, sconfig)
-        _, pr = shaping_lib.graph_operator(graph, sconfig)
         batch = experience(jax.random.fold_in(key, 1), T, E, args.obs_dim)
         return graph, params, pr.pi, batch
 
@@ -99,17 +99,16 @@ def main(args: Args) -> None:
         return shaping_lib.shape(params, graph, s, s_next, gamma=cfg.gamma, terminated=done, config=sconfig, node_phi=phi)
 
     stages = {
-        "graph sums, scatter": (graph_sums, "scatter"),
-        "graph sums, one-hot matmul": (graph_sums, "matmul"),
-        "PageRank + operator": (operator, "scatter"),
-        f"DCN training ({cfg.dcn_steps} Adam steps, operator included)": (dcn_training, "scatter"),
-        "potentials + shaping rewards (operator included)": (potentials_and_rewards, "scatter"),
+        "graph sums (scatter-adds)": graph_sums,
+        "PageRank + operator": operator,
+        f"DCN training ({cfg.dcn_steps} Adam steps, operator included)": dcn_training,
+        "potentials + shaping rewards (operator included)": potentials_and_rewards,
     }
     keys = jax.random.split(jax.random.key(0), args.seeds)
+    single_inputs = jax.jit(setup)(keys[0])
+    batched_inputs = jax.jit(jax.vmap(setup))(keys)
     rows = []
-    for name, (fn, accumulate) in stages.items():
-        single_inputs = jax.jit(setup, static_argnums=1)(keys[0], accumulate)
-        batched_inputs = jax.jit(jax.vmap(setup, in_axes=(0, None)), static_argnums=1)(keys, accumulate)
+    for name, fn in stages.items():
         single_ms, out = timed(jax.jit(fn), *single_inputs, repeats=args.repeats)
         batched_ms, _ = timed(jax.jit(jax.vmap(fn)), *batched_inputs, repeats=args.repeats)
         if fn is operator:

@@ -25,7 +25,6 @@ import tyro
 
 from dcnjax import compilation, devices, ppo, report
 from dcnjax import config as config_lib
-from dcnjax import graph as graph_lib
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
@@ -45,9 +44,6 @@ class Args:
     devices: int = 1
     """Also run dcn data-parallel on this many devices with devices × num_envs envs (weak
     scaling), for the scaling efficiency steps/s(N devices) / (N × steps/s(1 device))."""
-    compare_scatter: bool = False
-    """Also run dcn (single and vmapped) with the graph's statistics summed by scatter-adds
-    (``graph_accumulate="scatter"``, the CPU default) instead of the default for this device."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
 
@@ -87,10 +83,6 @@ def main(args: Args) -> None:
     runs = {method: (dataclasses.replace(base, shaping=method), 1) for method in ("none", "gcn", "dcn")}
     vmapped_name = f"dcn, {args.seeds} seeds vmapped"
     runs[vmapped_name] = (dataclasses.replace(base, shaping="dcn"), args.seeds)
-    if args.compare_scatter:
-        scatter = dataclasses.replace(base, shaping="dcn", graph_accumulate="scatter")
-        runs["dcn, scatter graph sums"] = (scatter, 1)
-        runs[f"{vmapped_name}, scatter graph sums"] = (scatter, args.seeds)
     meshes = {}
     if args.devices > 1:
         parallel_name = f"dcn, {args.devices} devices × {base.num_envs} envs"
@@ -115,16 +107,12 @@ def main(args: Args) -> None:
     lines.append("")
     lines.append(f"dcn / none steps/s: **{overhead:.2f}**; gcn / none: {rows['gcn']['steps_per_s'] / rows['none']['steps_per_s']:.2f}; "
                  f"{args.seeds} vmapped dcn seeds over {args.seeds} sequential runs (aggregate steps/s): **{gain:.2f}×**")
-    if args.compare_scatter:
-        single, batched = rows["dcn, scatter graph sums"], rows[f"{vmapped_name}, scatter graph sums"]
-        lines.append(f"\nwith scatter graph sums: dcn / none **{single['steps_per_s'] / rows['none']['steps_per_s']:.2f}**, "
-                     f"{args.seeds} vmapped over sequential **{batched['steps_per_s'] / single['steps_per_s']:.2f}×**")
     if args.devices > 1:
         efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
     report.record_benchmark(
         RESULTS, "train_throughput.py",
-        f"{args.env}, preset {args.preset}, graph sums by {graph_lib.resolve_accumulation(base.graph_accumulate)}, {base.num_envs} envs × {base.unroll_length} steps, "
+        f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
         f"{base.num_iterations} iterations (one a warm-up); each program is called twice and steps/s are the "
         f"second call's; the programs compile in parallel threads before any runs (so compile times overlap).",
         "\n".join(lines), append=args.record,

@@ -8,7 +8,7 @@ from typing import Literal
 
 from dcnjax import health, validation
 from dcnjax.envs import ENVIRONMENTS
-from dcnjax.graph import ACCUMULATIONS, ASSIGNMENTS, GRAPH_MODES
+from dcnjax.graph import ASSIGNMENTS, GRAPH_MODES
 from dcnjax.shaping import ShapingConfig
 
 SHAPING_METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
@@ -56,7 +56,6 @@ class TrainConfig:
     graph_mode: Literal["abstract", "trajectory"] = "abstract"
     graph_assignment: Literal["simhash", "centroids"] = "simhash"
     graph_decay: float = 1.0
-    graph_accumulate: Literal["auto", "scatter", "matmul"] = "auto"
     dcn_every: int = 1
     dcn_steps: int = 10
     dcn_learning_rate: float = 1e-3
@@ -145,7 +144,6 @@ def validate(c: TrainConfig) -> None:
     validation.check_choice("graph_mode", c.graph_mode, GRAPH_MODES)
     validation.check_choice("graph_assignment", c.graph_assignment, ASSIGNMENTS)
     validation.check_unit_interval("graph_decay", c.graph_decay, closed_low=False)
-    validation.check_choice("graph_accumulate", c.graph_accumulate, ACCUMULATIONS)
     for name in ("policy_hidden", "value_hidden"):
         sizes = getattr(c, name)
         if not sizes or any(not isinstance(h, int) or h < 1 for h in sizes):

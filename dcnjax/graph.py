@@ -37,10 +37,8 @@ from dcnjax import validation
 GraphMode = Literal["abstract", "trajectory"]
 Assignment = Literal["simhash", "centroids"]
 LabelMode = Literal["minmax", "positive"]
-Accumulation = Literal["auto", "scatter", "matmul"]
 GRAPH_MODES: tuple[str, ...] = ("abstract", "trajectory")
 ASSIGNMENTS: tuple[str, ...] = ("simhash", "centroids")
-ACCUMULATIONS: tuple[str, ...] = ("auto", "scatter", "matmul")
 LABEL_MODES: tuple[str, ...] = ("minmax", "positive")
 
 
@@ -59,7 +57,7 @@ class TransitionGraph:
       cursor: int32 scalar, the next ring-buffer slot (trajectory mode; 0 otherwise).
       num_transitions: scalar, (decayed) number of transitions added (= ``counts.sum()`` in
         abstract mode).
-      mode, assignment, decay, accumulate: static configuration (part of the tree structure).
+      mode, assignment, decay: static configuration (part of the tree structure).
     """
 
     counts: jax.Array
@@ -73,7 +71,6 @@ class TransitionGraph:
     mode: str = struct.field(pytree_node=False, default="abstract")
     assignment: str = struct.field(pytree_node=False, default="simhash")
     decay: float = struct.field(pytree_node=False, default=1.0)
-    accumulate: str = struct.field(pytree_node=False, default="scatter")
 
     @property
     def num_nodes(self) -> int:
@@ -82,15 +79,6 @@ class TransitionGraph:
     @property
     def obs_dim(self) -> int:
         return self.feature_sum.shape[1]
-
-
-def resolve_accumulation(accumulate: Accumulation) -> str:
-    """``accumulate`` with ``"auto"`` resolved for the default backend: scatter-adds on CPU,
-    the one-hot matrix product elsewhere (see :func:`create_graph`)."""
-    validation.check_choice("accumulate", accumulate, ACCUMULATIONS)
-    if accumulate == "auto":
-        return "scatter" if jax.default_backend() == "cpu" else "matmul"
-    return accumulate
 
 
 def create_graph(
@@ -102,7 +90,6 @@ def create_graph(
     assignment: Assignment = "simhash",
     centroids: jax.Array | None = None,
     decay: float = 1.0,
-    accumulate: Accumulation = "auto",
     dtype=jnp.float32,
 ) -> TransitionGraph:
     """An empty :class:`TransitionGraph` of fixed capacity ``num_nodes``.
@@ -116,11 +103,6 @@ def create_graph(
       centroids: optional ``(num_nodes, obs_dim)`` centroids for ``assignment="centroids"``.
       decay: factor in (0, 1] applied to all accumulated statistics before each added batch
         (abstract mode; 1 keeps everything).
-      accumulate: how a batch's statistics are summed into the nodes (abstract mode):
-        ``"scatter"`` (scatter-adds, O(batch) work), ``"matmul"`` (one product of the batch's
-        one-hot node matrix with its statistics, O(batch · n) work but no atomic contention
-        on the few nodes a batch visits: faster on GPUs, see ``benchmarks/shaping_step.py``),
-        or ``"auto"``: scatter on CPU, matmul elsewhere. Counts are exact either way.
       dtype: floating dtype of the statistics.
     """
     validation.check_positive_int("num_nodes (graph capacity)", num_nodes)
@@ -128,7 +110,6 @@ def create_graph(
     validation.check_choice("mode", mode, GRAPH_MODES)
     validation.check_choice("assignment", assignment, ASSIGNMENTS)
     validation.check_unit_interval("decay", decay, closed_low=False)
-    accumulate = resolve_accumulation(accumulate)
     if mode == "trajectory" and decay != 1.0:
         raise ValueError("decay applies to abstract graphs only; trajectory graphs keep a window")
     if centroids is not None and (mode != "abstract" or assignment != "centroids"):
@@ -168,7 +149,6 @@ def create_graph(
         mode=mode,
         assignment=assignment,
         decay=float(decay),
-        accumulate=accumulate,
     )
 
 
@@ -253,28 +233,12 @@ def add_transitions(
             reward_events=g.reward_events * g.decay,
             num_transitions=g.num_transitions * g.decay,
         )
-    events = (flat_reward != 0).astype(dtype)
-    if g.accumulate == "scatter":
-        return g.replace(
-            counts=g.counts.at[src, dst].add(1.0),
-            visits=g.visits.at[src].add(1.0),
-            feature_sum=g.feature_sum.at[src].add(flat_obs),
-            reward_sum=g.reward_sum.at[src].add(flat_reward),
-            reward_events=g.reward_events.at[src].add(events),
-            num_transitions=g.num_transitions + src.shape[0],
-        )
-    # One product sums every statistic: onehot(src)ᵀ [onehot(dst) | obs | 1 | r | r ≠ 0].
-    n, d = g.num_nodes, g.obs_dim
-    columns = jnp.concatenate(
-        [jax.nn.one_hot(dst, n, dtype=dtype), flat_obs, jnp.ones_like(flat_reward)[:, None],
-         flat_reward[:, None], events[:, None]], axis=1)
-    sums = jnp.dot(jax.nn.one_hot(src, n, dtype=dtype).T, columns, precision=jax.lax.Precision.HIGHEST)
     return g.replace(
-        counts=g.counts + sums[:, :n],
-        visits=g.visits + sums[:, n + d],
-        feature_sum=g.feature_sum + sums[:, n:n + d],
-        reward_sum=g.reward_sum + sums[:, n + d + 1],
-        reward_events=g.reward_events + sums[:, n + d + 2],
+        counts=g.counts.at[src, dst].add(1.0),
+        visits=g.visits.at[src].add(1.0),
+        feature_sum=g.feature_sum.at[src].add(flat_obs),
+        reward_sum=g.reward_sum.at[src].add(flat_reward),
+        reward_events=g.reward_events.at[src].add((flat_reward != 0).astype(dtype)),
         num_transitions=g.num_transitions + src.shape[0],
     )
 

@@ -246,7 +246,6 @@ def make_trainer(
             graph = graph_lib.create_graph(
                 config.graph_nodes, obs_size, key=k_graph, mode=config.graph_mode,
                 assignment=config.graph_assignment, decay=config.graph_decay,
-                accumulate=config.graph_accumulate,
             )
             dcn_params = shaping_lib.init_params(k_dcn, graph, sconfig)
             n = config.graph_nodes

@@ -25,10 +25,9 @@ def assert_graphs_equal(a, b, **tol):
         np.testing.assert_allclose(x, y, **tol)
 
 
-@pytest.mark.parametrize("accumulate", ["scatter", "matmul"])
 @pytest.mark.parametrize("assignment", ["simhash", "centroids"])
-def test_counts_match_numpy_rederivation(assignment, accumulate):
-    g = dcnjax.create_graph(16, 4, key=jax.random.key(7), assignment=assignment, accumulate=accumulate)
+def test_counts_match_numpy_rederivation(assignment):
+    g = dcnjax.create_graph(16, 4, key=jax.random.key(7), assignment=assignment)
     s, s2, r, done = batch(0, 200)
     W = np.asarray(g.anchors, np.float64)
     if assignment == "simhash":
@@ -49,22 +48,6 @@ def test_counts_match_numpy_rederivation(assignment, accumulate):
     rsum = np.bincount(i, weights=r, minlength=16)
     np.testing.assert_allclose(dcnjax.mean_rewards(g), rsum / np.maximum(visits, 1), atol=1e-6)
     np.testing.assert_array_equal(g.reward_events, np.bincount(i, weights=r != 0, minlength=16))
-
-
-def test_scatter_and_matmul_accumulation_agree_under_jit_vmap_and_decay():
-    graphs = {how: dcnjax.create_graph(32, 4, decay=0.9, accumulate=how) for how in ("scatter", "matmul")}
-    assert dcnjax.create_graph(32, 4).accumulate == "scatter"  # "auto" on this CPU
-    batches = [[np.stack(x) for x in zip(*(batch(10 * k + s, 300) for s in range(3)))] for k in range(2)]
-    add = jax.jit(jax.vmap(dcnjax.add_transitions, in_axes=(None, 0, 0, 0, 0)))
-    out = {}
-    for how, g in graphs.items():
-        out[how] = add(g, *batches[0])
-        out[how] = jax.jit(jax.vmap(dcnjax.add_transitions))(out[how], *batches[1])
-    np.testing.assert_array_equal(out["matmul"].counts, out["scatter"].counts)  # integer sums: exact
-    assert_graphs_equal(out["matmul"], out["scatter"], atol=1e-4, rtol=1e-6)
-    assert float(out["matmul"].counts.sum()) == pytest.approx(3 * 300 * (0.9 + 1), rel=1e-5)
-    with pytest.raises(ValueError, match="accumulate"):
-        dcnjax.create_graph(32, 4, accumulate="atomic")
 
 
 def test_counts_conserve_the_number_of_transitions():
