@@ -8,8 +8,8 @@ the graph, PageRank (warm-started) and the operator, ``dcn_steps`` Adam steps of
 loss, then the node potentials and the shaping reward of every transition. This times each
 stage alone, jitted, at a preset's shapes (num_envs × unroll_length transitions, graph_nodes
 nodes), on a synthetic experience stream (each env a random walk in observation space, sparse
-rewards; its graph already holds four batches, PageRank warm-started from the third), for one graph and for ``--seeds`` graphs under
-``jax.vmap`` as in a vmapped multi-seed run. Prints a table (ms per stage, and the
+rewards; the graph holds four batches, PageRank is warm-started from the graph of three), for
+one graph and for ``--seeds`` graphs under ``jax.vmap`` as in a vmapped multi-seed run. Prints a table (ms per stage, and the
 vmapped/single ratio: 1 means the extra seeds come free, ``--seeds`` no gain over running
 them one after another) and appends it to RESULTS.md.
 """

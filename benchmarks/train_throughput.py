@@ -6,9 +6,10 @@
 
 Same env, batch and budget for every method, measured in one run: compile time (reported
 apart), run time, env steps/s and the memory each compiled program needs (XLA's memory
-analysis: arguments, outputs, scratch); then the shaping overhead (dcn / none steps/s) and the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the
-same number of sequential single-seed runs (aggregate steps/s ratio; the sequential time is
-the single-seed run's time times ``--seeds``). Each program is called twice and the figures are
+analysis: arguments, outputs, scratch); then the shaping overhead (dcn / none steps/s) and
+the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the same number
+of sequential single-seed runs (aggregate steps/s ratio; the sequential time is the
+single-seed run's time times ``--seeds``). Each program is called twice and the figures are
 the second call's (the first also pays one-time costs; its time is shown too). Prints a table
 and appends it to benchmarks/RESULTS.md.
 """

@@ -81,9 +81,10 @@ def walk(P: jax.Array | sparse.BCOO):
 
     Dense ``P`` is transposed once, behind an optimisation barrier so that XLA keeps the
     transposed copy instead of folding the transpose back into the product: ``x P`` is then
-    the matrix–vector product ``Pᵀ x``, whose outputs are reductions along contiguous rows,
-    a faster kernel than the vector–matrix one (``benchmarks/power_step.py``). The copy costs
-    about two power steps' worth of memory traffic, once per solve. A ``BCOO`` ``P`` is used
+    the matrix–vector product ``Pᵀ x``, whose outputs are reductions along contiguous rows:
+    on an H100 at n = 4096 it reads P at 1.2× the bandwidth floor against 3.1× for XLA's
+    vector–matrix kernel (``benchmarks/power_step.py``). The copy costs about two power steps'
+    worth of memory traffic on a GPU, more on a CPU, once per solve. A ``BCOO`` ``P`` is used
     as it is.
     """
     if isinstance(P, sparse.BCOO):
