@@ -18,8 +18,25 @@ from dcnjax import stats
 METHOD_NAMES: dict[str, str] = {"none": "PPO", "gcn": "φ_GCN", "dcn": "φ_DCN"}
 
 
+def source_revision() -> str | None:
+    """The git commit of the dcnjax source that is running (``+dirty`` with uncommitted
+    changes to tracked files), or ``None`` outside a git checkout."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        run = lambda *cmd: subprocess.run(["git", "-C", str(root), *cmd], capture_output=True, text=True, timeout=10)
+        head = run("rev-parse", "--short=12", "HEAD")
+        if head.returncode:
+            return None
+        dirty = run("status", "--porcelain", "--untracked-files=no").stdout.strip()
+        return head.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def environment_info() -> dict:
-    """Device and library versions, for every record."""
+    """Device, library versions and source revision, for every record."""
     import jax
 
     def version(pkg):
@@ -36,6 +53,7 @@ def environment_info() -> dict:
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
         "xla_flags": os.environ.get("XLA_FLAGS"),
+        "commit": source_revision(),
         "versions": {p: version(p) for p in ("dcnjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax")},
     }
 
@@ -56,7 +74,7 @@ def record_benchmark(path: Path, script: str, details: str, table: str, *, appen
         f"\n## {script} — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
         f"Command: `{xla_flags}python {' '.join(sys.argv)}`  \n"
         f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
-        f"jaxlib {info['versions']['jaxlib']}; {details}\n\n"
+        f"jaxlib {info['versions']['jaxlib']}; dcnjax commit {info['commit'] or 'unknown'}; {details}\n\n"
     )
     with open(path, "a", encoding="utf-8") as f:
         f.write(header + table + "\n")

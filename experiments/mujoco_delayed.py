@@ -292,7 +292,7 @@ def main(args: Args) -> Path:
         out / "table.md",
         f"# Delayed-reward MuJoCo (delay {args.delay}), final true return\n\n"
         f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
-        f"jax {info['versions']['jax']}.  \nCells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
+        f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nCells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
         + table,
     )
     report.plot_curves(records, out / "curves.png")

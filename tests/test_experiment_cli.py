@@ -25,6 +25,7 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
     proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--out", str(out), "--no-progress")
     assert proc.returncode == 0, proc.stderr[-3000:]
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True).stdout.strip()
     assert sorted((r["env"], r["method"], r["seed"]) for r in records) == sorted(
         ("hopper", m, s) for m in ("none", "gcn", "dcn") for s in (100, 101)
     )
@@ -35,6 +36,8 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
         assert r["config"]["shaping"] == r["method"] and r["config"]["delay"] == 20
         assert r["timing"]["compile_s"] > 0 and r["timing"]["steps_per_s"] > 0
         assert r["versions"]["jax"] and r["device"].startswith("cpu")
+        assert not head or r["commit"].split("+")[0] == head  # the source that produced the record
+        assert 0 < r["timing"]["program_bytes"] < 2**30
         assert "mujoco_delayed.py" in r["command"]
     table = (out / "table.md").read_text()
     for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", f"{BUDGET:,}"):
