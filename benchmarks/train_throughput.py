@@ -45,6 +45,9 @@ class Args:
     devices: int = 1
     """Also run dcn data-parallel on this many devices with devices × num_envs envs (weak
     scaling), for the scaling efficiency steps/s(N devices) / (N × steps/s(1 device))."""
+    overrides: tuple[str, ...] = ()
+    """Other TrainConfig fields as KEY=VALUE for every run, e.g. shaped_critic=false or
+    dcn_steps=1 (ablations that locate the shaping overhead)."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
 
@@ -69,12 +72,14 @@ def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compil
         "first_s": first_s,
         "run_s": run_s,
         "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
-        "memory_gib": program.memory_bytes / 2**30,
+        "memory_mib": program.memory_bytes / 2**20,
     }
 
 
 def main(args: Args) -> None:
-    base = config_lib.preset(args.preset, env=args.env)
+    reserved = {"env": "--env", "num_envs": "--num-envs", "total_steps": "--iterations",
+                "shaping": "nothing (none, gcn and dcn all run)"}
+    base = config_lib.preset(args.preset, env=args.env, **config_lib.parse_overrides(args.overrides, reserved))
     if args.num_envs is not None:
         base = dataclasses.replace(base, num_envs=args.num_envs)
     base = dataclasses.replace(base, total_steps=args.iterations * base.batch_size)
@@ -98,11 +103,11 @@ def main(args: Args) -> None:
         print(name, rows[name], flush=True)
     vmapped = rows[vmapped_name]
 
-    lines = ["| run | lower + compile s | first call s | run s (second call) | env steps/s | program memory GiB |",
+    lines = ["| run | lower + compile s | first call s | run s (second call) | env steps/s | program memory MiB |",
              "|---|---|---|---|---|---|"]
     for name, r in rows.items():
         lines.append(f"| {name} | {r['compile_s']:.1f} | {r['first_s']:.2f} | {r['run_s']:.2f} "
-                     f"| {r['steps_per_s']:,.0f} | {r['memory_gib']:.2f} |")
+                     f"| {r['steps_per_s']:,.0f} | {r['memory_mib']:,.1f} |")
     overhead = rows["dcn"]["steps_per_s"] / rows["none"]["steps_per_s"]
     gain = vmapped["steps_per_s"] / rows["dcn"]["steps_per_s"]
     lines.append("")
@@ -113,7 +118,7 @@ def main(args: Args) -> None:
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
     report.record_benchmark(
         RESULTS, "train_throughput.py",
-        f"{args.env}, preset {args.preset}, {base.num_envs} envs × {base.unroll_length} steps, "
+        f"{args.env}, preset {args.preset}{''.join(f', {o}' for o in args.overrides)}, {base.num_envs} envs × {base.unroll_length} steps, "
         f"{base.num_iterations} iterations (one a warm-up); each program is called twice and steps/s are the "
         f"second call's; the programs compile in parallel threads before any runs (so compile times overlap).",
         "\n".join(lines), append=args.record,
@@ -121,4 +126,7 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    try:
+        main(tyro.cli(Args))
+    except ValueError as e:  # a bad flag or config field: one line, not a traceback
+        raise SystemExit(f"error: {e}") from None

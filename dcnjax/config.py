@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from typing import Iterable, Literal, Mapping
 
 from dcnjax import health, validation
 from dcnjax.envs import ENVIRONMENTS
@@ -159,6 +159,42 @@ def validate(c: TrainConfig) -> None:
     # μ, η, the operator variant, the potential and the labels: checked for every method, so a
     # config is valid or not whatever its `shaping`.
     c.shaping_config
+
+
+def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = None) -> dict:
+    """``KEY=VALUE`` strings (a command line's ``--overrides``) as :class:`TrainConfig` field
+    values, typed like the field's default (``true``/``false`` for booleans, ``64,64`` for
+    tuples). ``reserved`` maps fields the caller sets itself to the flag to use instead.
+
+    Raises:
+      ValueError: one line naming the bad item (no ``=``, a reserved or unknown field, a value
+        of the wrong type).
+    """
+    reserved = reserved or {}
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    parsed = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--overrides {item!r}: expected KEY=VALUE")
+        if key in reserved:
+            raise ValueError(f"--overrides {key}: use {reserved[key]}")
+        if key not in fields:
+            raise ValueError(f"--overrides {key}: not a TrainConfig field; valid: {', '.join(sorted(set(fields) - set(reserved)))}")
+        default = fields[key].default
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                value = text.lower() in ("true", "1")
+            elif isinstance(default, tuple):
+                value = tuple(int(x) for x in text.split(",") if x)
+            else:
+                value = type(default)(text)
+        except ValueError:
+            raise ValueError(f"--overrides {key}={text!r}: expected a {type(default).__name__}") from None
+        parsed[key] = value
+    return parsed
 
 
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one

@@ -85,36 +85,8 @@ OWN_FLAGS = {"env": "--envs", "shaping": "--methods", "delay": "--delay", "episo
              "total_steps": "--total-steps", "num_envs": "--num-envs", "on_nonfinite": "--on-nonfinite"}
 
 
-def parse_overrides(items: tuple[str, ...]) -> dict:
-    """``KEY=VALUE`` strings as TrainConfig field values, typed like the field's default."""
-    fields = {f.name: f for f in dataclasses.fields(config_lib.TrainConfig)}
-    parsed = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"--overrides {item!r}: expected KEY=VALUE")
-        if key in OWN_FLAGS:
-            raise ValueError(f"--overrides {key}: use {OWN_FLAGS[key]}")
-        if key not in fields:
-            raise ValueError(f"--overrides {key}: not a TrainConfig field; valid: {', '.join(sorted(set(fields) - set(OWN_FLAGS)))}")
-        default = fields[key].default
-        try:
-            if isinstance(default, bool):
-                if text.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError
-                value = text.lower() in ("true", "1")
-            elif isinstance(default, tuple):
-                value = tuple(int(x) for x in text.split(",") if x)
-            else:
-                value = type(default)(text)
-        except ValueError:
-            raise ValueError(f"--overrides {key}={text!r}: expected a {type(default).__name__}") from None
-        parsed[key] = value
-    return parsed
-
-
 def run_config(args: Args, env: str, method: str) -> config_lib.TrainConfig:
-    overrides = dict(parse_overrides(args.overrides), env=env, shaping=method, delay=args.delay,
+    overrides = dict(config_lib.parse_overrides(args.overrides, OWN_FLAGS), env=env, shaping=method, delay=args.delay,
                      episode_length=args.episode_length, on_nonfinite=args.on_nonfinite)
     if args.total_steps is not None:
         overrides["total_steps"] = args.total_steps
