@@ -76,7 +76,7 @@ def main(args: Args) -> None:
         return graph, params, pr.pi, batch
 
     def graph_sums(graph, params, pi, batch):
-        return dcnjax.add_transitions(graph, *batch).counts
+        return dcnjax.add_transitions(graph, *batch)  # every statistic, so none is optimised away
 
     def operator(graph, params, pi, batch):
         return shaping_lib.graph_operator(graph, sconfig, init=pi)

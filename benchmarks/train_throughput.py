@@ -76,13 +76,21 @@ def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compil
     }
 
 
-def main(args: Args) -> None:
-    reserved = {"env": "--env", "num_envs": "--num-envs", "total_steps": "--iterations",
-                "shaping": "nothing (none, gcn and dcn all run)"}
+def base_config(args: Args) -> config_lib.TrainConfig:
+    """The config every run shares (``shaping`` aside); ``ValueError`` if a flag is invalid."""
+    reserved = {"env": "use --env", "num_envs": "use --num-envs", "total_steps": "use --iterations",
+                "shaping": "the benchmark runs none, gcn and dcn itself"}
     base = config_lib.preset(args.preset, env=args.env, **config_lib.parse_overrides(args.overrides, reserved))
     if args.num_envs is not None:
         base = dataclasses.replace(base, num_envs=args.num_envs)
-    base = dataclasses.replace(base, total_steps=args.iterations * base.batch_size)
+    return dataclasses.replace(base, total_steps=args.iterations * base.batch_size)
+
+
+def main(args: Args) -> None:
+    try:
+        base = base_config(args)
+    except ValueError as e:  # a bad flag or config field: one line, not a traceback
+        raise SystemExit(f"error: {e}") from None
     info = report.environment_info()
     print(f"device {info['device']}, jax {info['versions']['jax']}; {args.env}, {base.num_envs} envs × "
           f"{base.unroll_length} steps, {base.num_iterations} iterations")
@@ -126,7 +134,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main(tyro.cli(Args))
-    except ValueError as e:  # a bad flag or config field: one line, not a traceback
-        raise SystemExit(f"error: {e}") from None
+    main(tyro.cli(Args))

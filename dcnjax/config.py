@@ -164,7 +164,8 @@ def validate(c: TrainConfig) -> None:
 def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = None) -> dict:
     """``KEY=VALUE`` strings (a command line's ``--overrides``) as :class:`TrainConfig` field
     values, typed like the field's default (``true``/``false`` for booleans, ``64,64`` for
-    tuples). ``reserved`` maps fields the caller sets itself to the flag to use instead.
+    tuples). ``reserved`` maps fields the caller sets itself to what to say instead (e.g.
+    ``{"env": "use --envs"}``).
 
     Raises:
       ValueError: one line naming the bad item (no ``=``, a reserved or unknown field, a value
@@ -178,7 +179,7 @@ def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = N
         if not sep:
             raise ValueError(f"--overrides {item!r}: expected KEY=VALUE")
         if key in reserved:
-            raise ValueError(f"--overrides {key}: use {reserved[key]}")
+            raise ValueError(f"--overrides {key}: {reserved[key]}")
         if key not in fields:
             raise ValueError(f"--overrides {key}: not a TrainConfig field; valid: {', '.join(sorted(set(fields) - set(reserved)))}")
         default = fields[key].default

@@ -84,8 +84,8 @@ def walk(P: jax.Array | sparse.BCOO):
     the matrix–vector product ``Pᵀ x``, whose outputs are reductions along contiguous rows:
     on an H100 at n = 4096 it reads P at 1.2× the bandwidth floor against 3.1× for XLA's
     vector–matrix kernel (``benchmarks/power_step.py``). The copy costs about two power steps'
-    worth of memory traffic on a GPU, more on a CPU, once per solve. A ``BCOO`` ``P`` is used
-    as it is.
+    worth of memory traffic on a GPU, more on a CPU, once per solve, and doubles the dense
+    matrix's memory while the solve runs. A ``BCOO`` ``P`` is used as it is.
     """
     if isinstance(P, sparse.BCOO):
         return lambda x: x @ P
@@ -105,7 +105,8 @@ def teleport_step(x: jax.Array, P: jax.Array | sparse.BCOO, mu) -> jax.Array:
     spread uniformly: exactly ``x P_pr`` with dangling rows uniform, for ``Σ x = 1``.
     ``P`` is dense or a 2-D ``BCOO``.
     """
-    return _teleport(walk(P)(x), mu)
+    xP = x @ P if isinstance(P, sparse.BCOO) else jnp.dot(x, P, precision=_HIGHEST)
+    return _teleport(xP, mu)  # one product: no transposed copy (see walk)
 
 
 def pagerank(

@@ -19,17 +19,21 @@ METHOD_NAMES: dict[str, str] = {"none": "PPO", "gcn": "φ_GCN", "dcn": "φ_DCN"}
 
 
 def source_revision() -> str | None:
-    """The git commit of the dcnjax source that is running (``+dirty`` with uncommitted
-    changes to tracked files), or ``None`` outside a git checkout."""
+    """The git commit of the dcnjax checkout that is running (``+dirty`` with uncommitted
+    changes to tracked files other than recorded results), or ``None`` where the package is
+    not a git checkout of its own."""
     import subprocess
 
     root = Path(__file__).resolve().parent.parent
     try:
         run = lambda *cmd: subprocess.run(["git", "-C", str(root), *cmd], capture_output=True, text=True, timeout=10)
+        top = run("rev-parse", "--show-toplevel")
+        if top.returncode or Path(top.stdout.strip()).resolve() != root:
+            return None  # not a checkout of dcnjax (e.g. installed inside another repository)
         head = run("rev-parse", "--short=12", "HEAD")
-        if head.returncode:
-            return None
-        dirty = run("status", "--porcelain", "--untracked-files=no").stdout.strip()
+        # recorded results and figures are tracked files too; writing them is not a code change
+        dirty = run("status", "--porcelain", "--untracked-files=no", "--", ".",
+                    ":(exclude)benchmarks/RESULTS.md", ":(exclude)experiments/results").stdout.strip()
         return head.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None

@@ -28,8 +28,8 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
-from dcnjax import config as config_lib
 from dcnjax import compilation, health, report, runs
+from dcnjax import config as config_lib
 
 Method = Literal["none", "gcn", "dcn"]
 
@@ -86,7 +86,8 @@ OWN_FLAGS = {"env": "--envs", "shaping": "--methods", "delay": "--delay", "episo
 
 
 def run_config(args: Args, env: str, method: str) -> config_lib.TrainConfig:
-    overrides = dict(config_lib.parse_overrides(args.overrides, OWN_FLAGS), env=env, shaping=method, delay=args.delay,
+    reserved = {field: f"use {flag}" for field, flag in OWN_FLAGS.items()}
+    overrides = dict(config_lib.parse_overrides(args.overrides, reserved), env=env, shaping=method, delay=args.delay,
                      episode_length=args.episode_length, on_nonfinite=args.on_nonfinite)
     if args.total_steps is not None:
         overrides["total_steps"] = args.total_steps

@@ -1,6 +1,7 @@
 """The main job's command line at a reduced budget: its three output files, and its refusals."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -25,7 +26,8 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
     proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--out", str(out), "--no-progress")
     assert proc.returncode == 0, proc.stderr[-3000:]
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True).stdout.strip()
+    head = shutil.which("git") and subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True).stdout.strip()
     assert sorted((r["env"], r["method"], r["seed"]) for r in records) == sorted(
         ("hopper", m, s) for m in ("none", "gcn", "dcn") for s in (100, 101)
     )
