@@ -83,14 +83,7 @@ def main(args: Args) -> None:
 
     def dcn_training(graph, params, pi, batch):
         M, _ = shaping_lib.graph_operator(graph, sconfig, init=pi)
-        loss = lambda p: shaping_lib.graph_loss(p, graph, M, sconfig).total
-
-        def adam_step(carry, _):
-            p, opt = carry
-            updates, opt = optimizer.update(jax.grad(loss)(p), opt, p)
-            return (optax.apply_updates(p, updates), opt), None
-
-        return jax.lax.scan(adam_step, (params, optimizer.init(params)), None, length=cfg.dcn_steps)[0][0]
+        return shaping_lib.fit_network(params, optimizer.init(params), optimizer, graph, M, cfg.dcn_steps, sconfig)[0]
 
     def potentials_and_rewards(graph, params, pi, batch):
         s, s_next, _, done = batch

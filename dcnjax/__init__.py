@@ -30,6 +30,7 @@ from dcnjax.operators import (
 from dcnjax.pagerank import PageRankResult, pagerank, pagerank_solve
 from dcnjax.shaping import (
     ShapingConfig,
+    fit_network,
     graph_loss,
     graph_operator,
     init_params,
@@ -56,6 +57,7 @@ __all__ = [
     "digraph_operator",
     "digraph_operator_and_pagerank",
     "gcn_operator",
+    "fit_network",
     "graph_loss",
     "graph_operator",
     "init_params",

@@ -32,13 +32,15 @@ def env_mesh(num_devices: int | None = None, devices=None) -> Mesh:
     return Mesh(np.array(devices[:n]), (ENV_AXIS,))
 
 
-def check_mesh(mesh: Mesh, num_envs: int) -> None:
-    """Raise ``ValueError`` unless ``mesh`` has the ``"envs"`` axis and it divides ``num_envs``."""
+def check_mesh(mesh: Mesh, sizes: dict[str, int]) -> None:
+    """Raise ``ValueError`` unless ``mesh`` has the ``"envs"`` axis and its size divides every
+    one of ``sizes`` (the dimensions split along it, by name, e.g. ``{"num_envs": 2048}``)."""
     if ENV_AXIS not in mesh.axis_names:
         raise ValueError(f"the mesh must have an axis named {ENV_AXIS!r}, got axes {mesh.axis_names}")
-    size = mesh.shape[ENV_AXIS]
-    if num_envs % size:
-        raise ValueError(f"num_envs = {num_envs} must be divisible by the {size} devices of the mesh's {ENV_AXIS!r} axis")
+    devices = mesh.shape[ENV_AXIS]
+    for name, size in sizes.items():
+        if size % devices:
+            raise ValueError(f"{name} = {size} must be divisible by the {devices} devices of the mesh's {ENV_AXIS!r} axis")
 
 
 def split_envs(tree: Any, mesh: Mesh | None, axis: int = 0) -> Any:

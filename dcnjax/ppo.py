@@ -43,14 +43,14 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
-from brax.training.acme import running_statistics, specs
-from brax.training.agents.ppo import networks as ppo_networks
 from brax.training import networks as brax_networks
 from brax.training import types as brax_types
+from brax.training.acme import running_statistics, specs
+from brax.training.agents.ppo import networks as ppo_networks
 from flax import struct
 
-from dcnjax import envs as dcn_envs
 from dcnjax import devices as devices_lib
+from dcnjax import envs as dcn_envs
 from dcnjax import graph as graph_lib
 from dcnjax import health
 from dcnjax import shaping as shaping_lib
@@ -195,8 +195,8 @@ def make_trainer(
     returned metrics are arrays of shape ``(num_iterations,)``, one entry per iteration.
     """
     if mesh is not None:
-        devices_lib.check_mesh(mesh, config.num_envs)
-        devices_lib.check_mesh(mesh, config.batch_size // config.num_minibatches)
+        devices_lib.check_mesh(mesh, {"num_envs": config.num_envs,
+                                      "the minibatch size": config.batch_size // config.num_minibatches})
     split = functools.partial(devices_lib.split_envs, mesh=mesh)
     base_env = env if env is not None else dcn_envs.make_env(
         config.env, delay=config.delay, episode_length=config.episode_length
@@ -326,18 +326,10 @@ def make_trainer(
 
     # ---- 3–4. graph, DCN, potentials ----------------------------------------------------
     def train_dcn(state: ShapingState, operator):
-        def loss(p):
-            parts = shaping_lib.graph_loss(p, state.graph, operator, sconfig)
-            return parts.total, parts
-
-        def adam_step(carry, _):
-            p, opt = carry
-            (_, parts), grads = jax.value_and_grad(loss, has_aux=True)(p)
-            updates, opt = dcn_optimizer.update(grads, opt, p)
-            return (optax.apply_updates(p, updates), opt), parts
-
-        (p, opt), parts = jax.lax.scan(adam_step, (state.params, state.opt_state), None, length=config.dcn_steps)
-        return state.replace(params=p, opt_state=opt), jax.tree.map(lambda x: x[-1], parts)
+        params, opt_state, parts = shaping_lib.fit_network(
+            state.params, state.opt_state, dcn_optimizer, state.graph, operator, config.dcn_steps, sconfig
+        )
+        return state.replace(params=params, opt_state=opt_state), parts
 
     def update_shaping(state: ShapingState, traj: Rollout, normalizer, iteration):
         s, s_next = normalized(normalizer, traj.obs), normalized(normalizer, traj.next_obs)

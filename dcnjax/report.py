@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import platform
+import subprocess
+import sys
+import time
 from collections import defaultdict
 from importlib import metadata
 from pathlib import Path
@@ -22,8 +26,6 @@ def source_revision() -> str | None:
     """The git commit of the dcnjax checkout that is running (``+dirty`` with uncommitted
     changes to tracked files other than recorded results), or ``None`` where the package is
     not a git checkout of its own."""
-    import subprocess
-
     root = Path(__file__).resolve().parent.parent
     try:
         run = lambda *cmd: subprocess.run(["git", "-C", str(root), *cmd], capture_output=True, text=True, timeout=10)
@@ -66,9 +68,6 @@ def record_benchmark(path: Path, script: str, details: str, table: str, *, appen
     """Print a benchmark's table and (with ``append``) add it to ``path`` under a heading naming
     the script, the time, the exact command (with ``XLA_FLAGS`` if set), the device and the JAX
     versions (``details`` adds the run's settings)."""
-    import sys
-    import time
-
     print(table)
     if not append:
         return
@@ -201,8 +200,6 @@ def plot_curves(records: list[dict], path: Path) -> None:
     for ax in list(axes.flat)[len(envs):]:
         ax.axis("off")
     fig.tight_layout()
-    import io
-
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=120)
     plt.close(fig)

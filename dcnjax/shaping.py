@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
+import optax
 
 from dcnjax import validation
 from dcnjax.graph import (
@@ -151,6 +152,35 @@ def graph_loss(
     labels, mask = node_labels(graph, config.label_mode)
     weights = propagation_weights(graph, binary=config.binary_edges)
     return dcn_loss(node_logits(params, graph, operator, config), labels, mask, weights, config.eta)
+
+
+def fit_network(
+    params,
+    opt_state,
+    optimizer: optax.GradientTransformation,
+    graph: TransitionGraph,
+    operator: jax.Array,
+    steps: int,
+    config: ShapingConfig = DEFAULT_CONFIG,
+) -> tuple[Any, Any, DCNLoss]:
+    """``steps`` steps of ``optimizer`` on :func:`graph_loss` (eqs. 14–16) with the operator
+    fixed, in one ``lax.scan`` (Algorithm 1's DCN training on the current graph).
+
+    Returns the new parameters and optimiser state, and the loss parts of the last step.
+    """
+
+    def loss(p):
+        parts = graph_loss(p, graph, operator, config)
+        return parts.total, parts
+
+    def step(carry, _):
+        p, opt = carry
+        (_, parts), grads = jax.value_and_grad(loss, has_aux=True)(p)
+        updates, opt = optimizer.update(grads, opt, p)
+        return (optax.apply_updates(p, updates), opt), parts
+
+    (params, opt_state), parts = jax.lax.scan(step, (params, opt_state), None, length=steps)
+    return params, opt_state, jax.tree.map(lambda x: x[-1], parts)
 
 
 def node_potentials(

@@ -64,6 +64,26 @@ def test_precomputed_node_potentials_and_jit_agree():
     assert batched.shape == (2, 3)
 
 
+def test_fit_network_is_the_optimizer_loop_and_lowers_the_loss():
+    import optax
+
+    g, params, _ = tabular_graph(5)
+    M, _ = dcnjax.graph_operator(g)
+    optimizer = optax.adam(1e-2)
+    fitted, _, last = jax.jit(dcnjax.fit_network, static_argnums=(2, 5))(params, optimizer.init(params), optimizer, g, M, 20)
+    # The same 20 steps written out one by one in Python.
+    loss = lambda p: dcnjax.graph_loss(p, g, M).total
+    p, opt = params, optimizer.init(params)
+    for _ in range(20):
+        before = p
+        updates, opt = optimizer.update(jax.grad(loss)(p), opt, p)
+        p = optax.apply_updates(p, updates)
+    for a, b in zip(jax.tree.leaves(fitted), jax.tree.leaves(p)):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    assert float(last.total) == pytest.approx(float(loss(before)), abs=1e-5)  # parts of the last step
+    assert float(loss(fitted)) < float(loss(params)) - 0.03  # it learns (the negative control: no steps)
+
+
 def random_mdp(seed):
     rng = np.random.default_rng(seed)
     P = rng.random((S, A_, S)) ** 3
