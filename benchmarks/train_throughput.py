@@ -10,8 +10,11 @@ analysis: arguments, outputs, scratch); then the shaping overhead (dcn / none st
 the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the same number
 of sequential single-seed runs (aggregate steps/s ratio; the sequential time is the
 single-seed run's time times ``--seeds``). Each program is called twice and the figures are
-the second call's (the first also pays one-time costs; its time is shown too). Prints a table
-and appends it to benchmarks/RESULTS.md.
+the second call's (the first also pays one-time costs; its time is shown too). With
+``--profile``, a third call of each program runs under JAX's profiler and a second table splits
+its device time by stage of the iteration (:data:`dcnjax.ppo.STAGES`, see
+:mod:`dcnjax.profiling`), with the operations that took most. Prints the tables and appends them
+to benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from pathlib import Path
 import jax
 import tyro
 
-from dcnjax import compilation, devices, ppo, report
+from dcnjax import compilation, devices, ppo, profiling, report
 from dcnjax import config as config_lib
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -48,6 +51,10 @@ class Args:
     overrides: tuple[str, ...] = ()
     """Other TrainConfig fields as KEY=VALUE for every run, e.g. shaped_critic=false or
     dcn_steps=1 (ablations that locate the shaping overhead)."""
+    profile: bool = False
+    """Also profile one more call of each program: device ms per iteration by stage."""
+    top_ops: int = 8
+    """With --profile: how many of the vmapped run's costliest operations to list."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
 
@@ -60,7 +67,7 @@ def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
 
 
 def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compiled) -> dict:
-    keys = ppo.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
+    keys = program_keys(seeds)
     t0 = time.perf_counter()
     jax.block_until_ready(program.executable(keys))  # the first call also pays one-time costs
     first_s = time.perf_counter() - t0
@@ -74,6 +81,38 @@ def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compil
         "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
         "memory_mib": program.memory_bytes / 2**20,
     }
+
+
+def program_keys(seeds: int) -> jax.Array:
+    return ppo.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
+
+
+def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_seed: dict[str, int],
+                  top_run: str, top: int) -> str:
+    """Device ms per iteration by stage (one column per run), then ``top_run``'s costliest ops."""
+    names = list(profiles)
+    lines = ["| stage | " + " | ".join(f"{n} ms/iter" for n in names) + " |", "|---|" + "---|" * len(names)]
+    for stage in (*ppo.STAGES, "other", "unnamed"):
+        cells = [1e3 * p.by_scope[stage] / iterations for p in profiles.values()]
+        if any(c >= 0.005 for c in cells):
+            lines.append(f"| {stage} | " + " | ".join(f"{c:.2f}" for c in cells) + " |")
+    for label, value in (("device total", lambda p: p.device_s), ("wall (profiled call)", lambda p: p.wall_s)):
+        lines.append(f"| **{label}** | " + " | ".join(f"**{1e3 * value(p) / iterations:.1f}**" for p in profiles.values()) + " |")
+    busy = ", ".join(f"{n} {p.device_s / p.wall_s:.0%}" for n, p in profiles.items())
+    lines += ["", f"Device busy (device total / wall): {busy}. Seeds per run: "
+              + ", ".join(f"{n} {per_seed[n]}" for n in names) + "."]
+    if any(p.by_scope["unnamed"] > 0.1 * p.device_s for p in profiles.values()):
+        lines.append("'unnamed' is time in operations the HLO does not name, on a GPU XLA's command "
+                     "buffers (CUDA graphs); profile with XLA_FLAGS=--xla_gpu_enable_command_buffer= to "
+                     "attribute them to stages (see dcnjax.profiling).")
+    lines += ["",
+              f"Costliest operations of {top_run} (ms per iteration, launches per iteration, name stack):", "",
+              "| op | stage | ms/iter | launches/iter | name stack |", "|---|---|---|---|---|"]
+    for op in profiles[top_run].ops[:top]:
+        stack = op.op_name.split("/", 1)[-1]
+        stack = stack if len(stack) <= 110 else "…" + stack[-109:]
+        lines.append(f"| {op.name} | {op.scope} | {1e3 * op.seconds / iterations:.2f} | {op.count / iterations:.0f} | `{stack}` |")
+    return "\n".join(lines)
 
 
 def base_config(args: Args) -> config_lib.TrainConfig:
@@ -124,13 +163,28 @@ def main(args: Args) -> None:
     if args.devices > 1:
         efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
+    settings = (f"{args.env}, preset {args.preset}{''.join(f', {o}' for o in args.overrides)}, {base.num_envs} envs × "
+                f"{base.unroll_length} steps, {base.num_iterations} iterations (one a warm-up)")
     report.record_benchmark(
         RESULTS, "train_throughput.py",
-        f"{args.env}, preset {args.preset}{''.join(f', {o}' for o in args.overrides)}, {base.num_envs} envs × {base.unroll_length} steps, "
-        f"{base.num_iterations} iterations (one a warm-up); each program is called twice and steps/s are the "
-        f"second call's; the programs compile in parallel threads before any runs (so compile times overlap).",
+        f"{settings}; each program is called twice and steps/s are the second call's; the programs compile in "
+        f"parallel threads before any runs (so compile times overlap).",
         "\n".join(lines), append=args.record,
     )
+    if args.profile:  # recorded on its own, after the timings are safe
+        profiled = [name for name in runs if name != "gcn"]
+        profiles = {}
+        for name in profiled:
+            _, profiles[name] = profiling.profile(programs[name].executable, program_keys(runs[name][1]), scopes=ppo.STAGES)
+            print(f"profiled {name}: {profiles[name].device_s:.2f} s of device time in {profiles[name].wall_s:.2f} s "
+                  f"({profiles[name].kernels:,} operations)", flush=True)
+        report.record_benchmark(
+            RESULTS, "train_throughput.py (profile)",
+            f"{settings}; one more call of each program (gcn aside) under JAX's profiler: device time by stage "
+            f"of the iteration (kernels summed over seeds), ÷ {base.num_iterations} iterations.",
+            profile_table(profiles, base.num_iterations, {n: runs[n][1] for n in profiled}, vmapped_name, args.top_ops),
+            append=args.record,
+        )
 
 
 if __name__ == "__main__":

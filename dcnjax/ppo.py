@@ -20,6 +20,8 @@ seeds in one program. Per-iteration metrics are returned and, if a ``progress`` 
 given, streamed to the host with ``jax.debug.callback`` without leaving the compiled loop.
 Every iteration checks its inputs, losses, gradients, potentials and PageRank for NaN/inf in
 the program and skips (or stops on) a bad update: see :mod:`dcnjax.health`.
+Each stage runs under a ``jax.named_scope`` (:data:`STAGES`), so a profile of the compiled
+program splits its device time by stage (:func:`dcnjax.profiling.profile`).
 
 With a ``mesh`` (:func:`dcnjax.devices.env_mesh`), the environments, rollout and PPO batch are
 split over several devices and everything else is replicated; XLA's SPMD partitioner averages
@@ -85,6 +87,16 @@ class Trainer(NamedTuple):
 
 
 NETWORKS: tuple[str, ...] = ("policy", "value", "shaped_value")
+
+#: The ``jax.named_scope`` of each stage of an iteration, for :func:`dcnjax.profiling.profile`:
+#: the rollout (its own loop's bookkeeping and copies) and, inside it, the start states, policy
+#: sampling and physics; the graph sums, PageRank + the operator, the DCN's Adam steps, and Φ
+#: and F (shaping); values and GAE; the PPO epochs; the observation statistics; and what lies
+#: between them, the iteration's own bookkeeping (``iteration``).
+STAGES: tuple[str, ...] = (
+    "rollout", "reset_states", "policy", "env_step", "graph_sums", "operator", "dcn_fit", "potentials",
+    "advantages", "ppo_update", "normalizer", "iteration",
+)
 
 
 @struct.dataclass
@@ -278,14 +290,18 @@ def make_trainer(
     def rollout(ts: TrainState, key):
         """Collect one batch; the auto-reset start states are drawn afresh for this batch."""
         k_reset, key = jax.random.split(key)
-        env_state = split(dcn_envs.refresh_reset_states(train_env, ts.env_state, k_reset))
+        with jax.named_scope("reset_states"):
+            env_state = split(dcn_envs.refresh_reset_states(train_env, ts.env_state, k_reset))
 
         def step(carry, k):
             env_state, ep_true, ep_delayed, done_true, done_delayed, done_count = carry
-            logits = policy_logits(ts.params, ts.normalizer, env_state.obs)
-            raw = dist.sample_no_postprocessing(logits, k)
-            log_prob = dist.log_prob(logits, raw)
-            next_state = split(train_env.step(env_state, dist.postprocess(raw)))
+            with jax.named_scope("policy"):
+                logits = policy_logits(ts.params, ts.normalizer, env_state.obs)
+                raw = dist.sample_no_postprocessing(logits, k)
+                log_prob = dist.log_prob(logits, raw)
+                action = dist.postprocess(raw)
+            with jax.named_scope("env_step"):
+                next_state = split(train_env.step(env_state, action))
             done = next_state.done
             truncated = next_state.info["truncation"]
             true_r = next_state.info["true_reward"]
@@ -332,23 +348,27 @@ def make_trainer(
         return state.replace(params=params, opt_state=opt_state), parts
 
     def update_shaping(state: ShapingState, traj: Rollout, normalizer, iteration):
-        s, s_next = normalized(normalizer, traj.obs), normalized(normalizer, traj.next_obs)
-        graph = graph_lib.add_transitions(state.graph, s, s_next, traj.reward, traj.done)
+        with jax.named_scope("graph_sums"):
+            s, s_next = normalized(normalizer, traj.obs), normalized(normalizer, traj.next_obs)
+            graph = graph_lib.add_transitions(state.graph, s, s_next, traj.reward, traj.done)
         state = state.replace(graph=graph)
-        operator, pr = shaping_lib.graph_operator(graph, sconfig, init=state.pagerank_pi)
+        with jax.named_scope("operator"):
+            operator, pr = shaping_lib.graph_operator(graph, sconfig, init=state.pagerank_pi)
         idle = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: train_dcn(state, operator)[1]))
-        state, parts = jax.lax.cond(
-            (iteration - config.warmup_batches) % config.dcn_every == 0,
-            lambda st: train_dcn(st, operator),
-            lambda st: (st, idle),
-            state,
-        )
-        node_phi = shaping_lib.node_potentials(state.params, graph, sconfig, operator=(operator, pr))
+        with jax.named_scope("dcn_fit"):
+            state, parts = jax.lax.cond(
+                (iteration - config.warmup_batches) % config.dcn_every == 0,
+                lambda st: train_dcn(st, operator),
+                lambda st: (st, idle),
+                state,
+            )
+        with jax.named_scope("potentials"):
+            node_phi = shaping_lib.node_potentials(state.params, graph, sconfig, operator=(operator, pr))
+            F = config.shaping_scale * shaping_lib.shape(
+                state.params, graph, s, s_next, gamma=config.gamma, terminated=traj.terminated > 0,
+                config=sconfig, node_phi=node_phi,
+            )
         state = state.replace(pagerank_pi=pr.pi, node_phi=node_phi)
-        F = config.shaping_scale * shaping_lib.shape(
-            state.params, graph, s, s_next, gamma=config.gamma, terminated=traj.terminated > 0,
-            config=sconfig, node_phi=node_phi,
-        )
         stats = {
             "dcn_loss": parts.total, "dcn_supervised": parts.supervised, "dcn_propagation": parts.propagation,
             "pagerank_iterations": pr.iterations.astype(jnp.float32), "pagerank_residual": pr.residual,
@@ -409,9 +429,10 @@ def make_trainer(
         normalizer = ts.normalizer
         ok = input_health(traj)
         reward = traj.reward * config.reward_scale
-        v, v_shaped = values(ts.params, normalizer, traj.obs)
-        v_next, v_shaped_next = values(ts.params, normalizer, traj.next_obs)
-        advantages, targets = gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, config.gae_lambda)
+        with jax.named_scope("advantages"):
+            v, v_shaped = values(ts.params, normalizer, traj.obs)
+            v_next, v_shaped_next = values(ts.params, normalizer, traj.next_obs)
+            advantages, targets = gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, config.gae_lambda)
         stats = {name: jnp.zeros(()) for name in LEARN_METRICS}
         if use_shaping:
             shaping_state, F, shaping_stats, shaping_ok = update_shaping(ts.shaping, traj, normalizer, index)
@@ -421,19 +442,22 @@ def make_trainer(
             ts = ts.replace(shaping=health.select(keep, shaping_state, ts.shaping))
             F = jnp.where(keep, F, 0.0)
             stats.update(shaping_stats, shaping_mean=jnp.mean(F), shaping_std=jnp.std(F))
-            shaped_adv, shaped_targets = gae(
-                reward + F, v_shaped, v_shaped_next, traj.terminated, traj.done, config.gamma, config.gae_lambda
-            )
-            advantage = mix_advantages(advantages, shaped_adv, config.delta)
+            with jax.named_scope("advantages"):
+                shaped_adv, shaped_targets = gae(
+                    reward + F, v_shaped, v_shaped_next, traj.terminated, traj.done, config.gamma, config.gae_lambda
+                )
+                advantage = mix_advantages(advantages, shaped_adv, config.delta)
         else:
             shaped_targets = targets
-            advantage = standardize(advantages)
+            with jax.named_scope("advantages"):
+                advantage = standardize(advantages)
         flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])
         batch = {
             "obs": flat(traj.obs), "raw_action": flat(traj.raw_action), "log_prob": flat(traj.log_prob),
             "advantage": flat(advantage), "target": flat(targets), "shaped_target": flat(shaped_targets),
         }
-        updated, ppo_info = ppo_update(ts, split(batch), k_ppo)
+        with jax.named_scope("ppo_update"):
+            updated, ppo_info = ppo_update(ts, split(batch), k_ppo)
         ok.update({"PPO loss": health.all_finite(ppo_info),
                    "PPO gradients": health.all_finite(updated.params, updated.opt_state)})
         keep = health.all_ok(ok, ("observation", "reward", "PPO loss", "PPO gradients"))
@@ -452,18 +476,21 @@ def make_trainer(
     def input_health(traj: Rollout) -> dict[str, jax.Array]:
         return {"observation": health.all_finite(traj.obs, traj.next_obs), "reward": health.all_finite(traj.reward)}
 
+    @jax.named_scope("iteration")
     def iteration(ts: TrainState, index):
         before = ts
         key, k_roll, k_ppo = jax.random.split(ts.key, 3)
         ts = ts.replace(key=key)
-        ts, traj, episodes, return_sum = rollout(ts, k_roll)
+        with jax.named_scope("rollout"):
+            ts, traj, episodes, return_sum = rollout(ts, k_roll)
         # `index` comes from the scan, not from the (vmapped) state: the cond stays a branch.
         ts, stats, code = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, index, k_ppo)
         if config.normalize_observations:
             obs_ok = (code & health.BITS["observation"]) == 0
-            ts = ts.replace(normalizer=health.select(
-                obs_ok, running_statistics.update(ts.normalizer, traj.obs), ts.normalizer
-            ))
+            with jax.named_scope("normalizer"):
+                ts = ts.replace(normalizer=health.select(
+                    obs_ok, running_statistics.update(ts.normalizer, traj.obs), ts.normalizer
+                ))
         bad = code != 0
         ts = ts.replace(skipped_updates=ts.skipped_updates + bad.astype(jnp.int32))
         if config.on_nonfinite == "stop":

@@ -41,6 +41,11 @@ def source_revision() -> str | None:
         return None
 
 
+#: Environment variables that change what a run computes or how fast: recorded with every run
+#: and in every benchmark's command line.
+RECORDED_VARIABLES: tuple[str, ...] = ("XLA_FLAGS", "JAX_DEFAULT_MATMUL_PRECISION", "JAX_ENABLE_X64")
+
+
 def environment_info() -> dict:
     """Device, library versions and source revision, for every record."""
     import jax
@@ -59,6 +64,8 @@ def environment_info() -> dict:
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
         "xla_flags": os.environ.get("XLA_FLAGS"),
+        "variables": {name: os.environ[name] for name in RECORDED_VARIABLES if name in os.environ},
+        "matmul_precision": str(jax.config.jax_default_matmul_precision or "default"),
         "commit": source_revision(),
         "versions": {p: version(p) for p in ("dcnjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax")},
     }
@@ -66,16 +73,16 @@ def environment_info() -> dict:
 
 def record_benchmark(path: Path, script: str, details: str, table: str, *, append: bool = True) -> None:
     """Print a benchmark's table and (with ``append``) add it to ``path`` under a heading naming
-    the script, the time, the exact command (with ``XLA_FLAGS`` if set), the device and the JAX
-    versions (``details`` adds the run's settings)."""
+    the script, the time, the exact command (with the :data:`RECORDED_VARIABLES` that are set),
+    the device and the JAX versions (``details`` adds the run's settings)."""
     print(table)
     if not append:
         return
     info = environment_info()
-    xla_flags = f"XLA_FLAGS={info['xla_flags']} " if info["xla_flags"] else ""
+    variables = "".join(f"{name}={value} " for name, value in info["variables"].items())
     header = (
         f"\n## {script} — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
-        f"Command: `{xla_flags}python {' '.join(sys.argv)}`  \n"
+        f"Command: `{variables}python {' '.join(sys.argv)}`  \n"
         f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
         f"jaxlib {info['versions']['jaxlib']}; dcnjax commit {info['commit'] or 'unknown'}; {details}\n\n"
     )

@@ -332,6 +332,20 @@ def test_appends_are_atomic(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.jsonl"]  # no temporary left
 
 
+def test_benchmark_records_name_the_variables_they_ran_under(tmp_path, monkeypatch):
+    """A figure measured under JAX_DEFAULT_MATMUL_PRECISION=highest must say so in its command."""
+    path = tmp_path / "RESULTS.md"
+    monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
+    report.record_benchmark(path, "bench.py", "plain run", "| a |")
+    monkeypatch.setenv("JAX_DEFAULT_MATMUL_PRECISION", "highest")
+    report.record_benchmark(path, "bench.py", "precise run", "| b |")
+    plain, precise = path.read_text().split("## bench.py")[1:]
+    assert "JAX_DEFAULT_MATMUL_PRECISION" not in plain and "| a |" in plain
+    assert "Command: `JAX_DEFAULT_MATMUL_PRECISION=highest python " in precise and "| b |" in precise
+    assert report.environment_info()["variables"] == {"JAX_DEFAULT_MATMUL_PRECISION": "highest"} | (
+        {"XLA_FLAGS": os.environ["XLA_FLAGS"]} if "XLA_FLAGS" in os.environ else {})
+
+
 def test_a_checkpoint_write_cut_short_leaves_the_previous_one_usable(tmp_path):
     """Orbax writes into a temporary folder and renames it when complete: a write killed
     midway leaves such a folder behind, which is never taken for a checkpoint."""
