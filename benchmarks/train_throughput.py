@@ -9,8 +9,9 @@ apart), run time, env steps/s and the memory each compiled program needs (XLA's 
 analysis: arguments, outputs, scratch); then the shaping overhead (dcn / none steps/s) and
 the seed-vmapping gain: ``--seeds`` vmapped dcn seeds in one program against the same number
 of sequential single-seed runs (aggregate steps/s ratio; the sequential time is the
-single-seed run's time times ``--seeds``). Each program is called twice and the figures are
-the second call's (the first also pays one-time costs; its time is shown too). With
+single-seed run's time times ``--seeds``). Each program is called once untimed for the table's
+"first call" (it also pays one-time costs), then ``--repeats`` more times; the figures are the
+median of those (the programs' times vary by a few percent from call to call). With
 ``--profile``, a third call of each program runs under JAX's profiler and a second table splits
 its device time by stage of the iteration (:data:`dcnjax.ppo.STAGES`, see
 :mod:`dcnjax.profiling`), with the operations that took most. Prints the tables and appends them
@@ -25,6 +26,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 import tyro
 
 from dcnjax import compilation, devices, ppo, profiling, report
@@ -55,6 +57,8 @@ class Args:
     """Also profile one more call of each program: device ms per iteration by stage."""
     top_ops: int = 8
     """With --profile: how many of the vmapped run's costliest operations to list."""
+    repeats: int = 3
+    """Timed calls of each program after the first; steps/s from their median."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
 
@@ -66,18 +70,22 @@ def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
     return jax.jit(train).lower(jax.random.PRNGKey(0))
 
 
-def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compiled) -> dict:
+def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compiled, repeats: int) -> dict:
     keys = program_keys(seeds)
     t0 = time.perf_counter()
     jax.block_until_ready(program.executable(keys))  # the first call also pays one-time costs
     first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(program.executable(keys))
-    run_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(program.executable(keys))
+        times.append(time.perf_counter() - t0)
+    run_s = float(np.median(times))
     return {
         "compile_s": program.lower_s + program.compile_s,
         "first_s": first_s,
         "run_s": run_s,
+        "spread": (max(times) - min(times)) / run_s,
         "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
         "memory_mib": program.memory_bytes / 2**20,
     }
@@ -119,6 +127,8 @@ def base_config(args: Args) -> config_lib.TrainConfig:
     """The config every run shares (``shaping`` aside); ``ValueError`` if a flag is invalid."""
     reserved = {"env": "use --env", "num_envs": "use --num-envs", "total_steps": "use --iterations",
                 "shaping": "the benchmark runs none, gcn and dcn itself"}
+    if args.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
     base = config_lib.preset(args.preset, env=args.env, **config_lib.parse_overrides(args.overrides, reserved))
     if args.num_envs is not None:
         base = dataclasses.replace(base, num_envs=args.num_envs)
@@ -146,14 +156,15 @@ def main(args: Args) -> None:
     )
     rows = {}
     for name, (cfg, seeds) in runs.items():
-        rows[name] = measure(cfg, seeds, programs[name])
+        rows[name] = measure(cfg, seeds, programs[name], args.repeats)
         print(name, rows[name], flush=True)
     vmapped = rows[vmapped_name]
 
-    lines = ["| run | lower + compile s | first call s | run s (second call) | env steps/s | program memory MiB |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"| run | lower + compile s | first call s | run s (median of {args.repeats}) | spread (max − min) / median "
+             f"| env steps/s | program memory MiB |",
+             "|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
-        lines.append(f"| {name} | {r['compile_s']:.1f} | {r['first_s']:.2f} | {r['run_s']:.2f} "
+        lines.append(f"| {name} | {r['compile_s']:.1f} | {r['first_s']:.2f} | {r['run_s']:.2f} | {r['spread']:.1%} "
                      f"| {r['steps_per_s']:,.0f} | {r['memory_mib']:,.1f} |")
     overhead = rows["dcn"]["steps_per_s"] / rows["none"]["steps_per_s"]
     gain = vmapped["steps_per_s"] / rows["dcn"]["steps_per_s"]
@@ -167,7 +178,8 @@ def main(args: Args) -> None:
                 f"{base.unroll_length} steps, {base.num_iterations} iterations (one a warm-up)")
     report.record_benchmark(
         RESULTS, "train_throughput.py",
-        f"{settings}; each program is called twice and steps/s are the second call's; the programs compile in "
+        f"{settings}; each program is called once, then {args.repeats} timed calls, steps/s from their median; "
+        f"the programs compile in "
         f"parallel threads before any runs (so compile times overlap).",
         "\n".join(lines), append=args.record,
     )
