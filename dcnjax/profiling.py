@@ -25,6 +25,7 @@ is slower, so time the program without that flag).
 from __future__ import annotations
 
 import collections
+import contextlib
 import functools
 import re
 import tempfile
@@ -56,9 +57,13 @@ class Profile(NamedTuple):
     """Device time of one call of a compiled program."""
 
     wall_s: float  # the call's wall time (under the profiler)
-    device_s: float  # summed operation time (overlapping operations count in full)
     by_scope: dict[str, float]  # seconds per scope in ``scopes`` order, then "other" and "unnamed"
     ops: list[Op]  # every instruction that ran, most time first
+
+    @property
+    def device_s(self) -> float:
+        """Summed operation time (overlapping operations count in full)."""
+        return sum(self.by_scope.values())
 
     @property
     def kernels(self) -> int:
@@ -166,16 +171,22 @@ def _options() -> jax.profiler.ProfileOptions:
     return options
 
 
+@contextlib.contextmanager
+def _tracing(trace_dir: str):
+    """Trace what runs inside into ``trace_dir`` (written when the block ends)."""
+    jax.profiler.start_trace(trace_dir, profiler_options=_options())
+    try:
+        yield
+    finally:
+        jax.profiler.stop_trace()
+
+
 @functools.cache
 def _warm_up_profiler() -> None:
     """Start the profiler once on a trivial program: its first session pays set-up costs
     (tracer and CUPTI initialisation) that would otherwise land in the first profile."""
-    with tempfile.TemporaryDirectory(prefix="dcnjax-profile-") as trace_dir:
-        jax.profiler.start_trace(trace_dir, profiler_options=_options())
-        try:
-            jax.block_until_ready(jax.jit(lambda x: x + 1)(jax.numpy.zeros(8)))
-        finally:
-            jax.profiler.stop_trace()
+    with tempfile.TemporaryDirectory(prefix="dcnjax-profile-") as trace_dir, _tracing(trace_dir):
+        jax.block_until_ready(jax.jit(lambda x: x + 1)(jax.numpy.zeros(8)))
 
 
 def profile(executable, *args, scopes: Sequence[str]) -> tuple[Any, Profile]:
@@ -192,13 +203,10 @@ def profile(executable, *args, scopes: Sequence[str]) -> tuple[Any, Profile]:
     module_match = _MODULE.search(hlo_text)
     module = module_match.group(1) if module_match else ""
     with tempfile.TemporaryDirectory(prefix="dcnjax-profile-") as trace_dir:
-        jax.profiler.start_trace(trace_dir, profiler_options=_options())
-        try:
+        with _tracing(trace_dir):
             t0 = time.perf_counter()
             out = jax.block_until_ready(executable(*args))
             wall_s = time.perf_counter() - t0
-        finally:
-            jax.profiler.stop_trace()
         traces = sorted(Path(trace_dir).glob("**/*.xplane.pb"))
         if not traces:
             raise RuntimeError(f"the profiler wrote no trace under {trace_dir}")
@@ -207,7 +215,8 @@ def profile(executable, *args, scopes: Sequence[str]) -> tuple[Any, Profile]:
             totals[op] += ns
             counts[op] += 1
     by_scope, ops = attribute(totals, counts, table, scopes)
-    return out, Profile(wall_s, sum(o.seconds for o in ops), by_scope, ops)
+    return out, Profile(wall_s, by_scope, ops)
+
 
 
 def attribute(

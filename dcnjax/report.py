@@ -63,7 +63,6 @@ def environment_info() -> dict:
         "host": platform.node(),
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
-        "xla_flags": os.environ.get("XLA_FLAGS"),
         "variables": {name: os.environ[name] for name in RECORDED_VARIABLES if name in os.environ},
         "matmul_precision": str(jax.config.jax_default_matmul_precision or "default"),
         "commit": source_revision(),

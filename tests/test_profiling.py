@@ -28,7 +28,7 @@ def test_profile_attributes_time_to_the_scope_that_did_the_work():
     assert prof.by_scope["heavy"] > 3 * prof.by_scope["light"] > 0
     assert prof.by_scope["absent"] == 0.0  # negative control: a scope no op is under
     assert prof.device_s > 0 and prof.wall_s > 0
-    assert np.isclose(sum(prof.by_scope.values()), prof.device_s)
+    assert np.isclose(sum(o.seconds for o in prof.ops), prof.device_s)  # every op counted once
     top = prof.ops[0]
     assert top.scope == "heavy" and "heavy" in top.op_name and top.count >= 4
     assert [o.seconds for o in prof.ops] == sorted((o.seconds for o in prof.ops), reverse=True)
