@@ -14,7 +14,9 @@ single-seed run's time times ``--seeds``). Each program is called once untimed f
 median of those (the programs' times vary by a few percent from call to call). With
 ``--profile``, a third call of each program runs under JAX's profiler and a second table splits
 its device time by stage of the iteration (:data:`dcnjax.ppo.STAGES`, see
-:mod:`dcnjax.profiling`), with the operations that took most. Prints the tables and appends them
+:mod:`dcnjax.profiling`), with the operations that took most. With ``--physics``, the bare
+environment (the same envs stepped as often, random actions, no learning) is timed for one
+seed and vmapped seeds too: the gain from vmapping that the physics alone allows. Prints the tables and appends them
 to benchmarks/RESULTS.md.
 """
 
@@ -29,7 +31,7 @@ import jax
 import numpy as np
 import tyro
 
-from dcnjax import compilation, devices, ppo, profiling, report
+from dcnjax import compilation, devices, envs, ppo, profiling, report
 from dcnjax import config as config_lib
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -59,6 +61,9 @@ class Args:
     """With --profile: how many of the vmapped run's costliest operations to list."""
     repeats: int = 3
     """Timed calls of each program after the first; steps/s from their median."""
+    physics: bool = False
+    """Also time the bare environment (its step in a scan, random actions, no learning) for one
+    seed's envs and for the vmapped seeds': the seed-vmapping gain the physics alone allows."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
 
@@ -70,7 +75,30 @@ def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
     return jax.jit(train).lower(jax.random.PRNGKey(0))
 
 
-def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compiled, repeats: int) -> dict:
+def lower_physics(cfg: config_lib.TrainConfig, seeds: int):
+    """The trainer's environment (``num_envs`` auto-resetting copies, vmapped over ``seeds`` as
+    the trainer is) stepped ``num_iterations × unroll_length`` times with uniform random actions:
+    the physics of a training run without the learning (or the per-batch start-state refresh)."""
+    env = envs.training_env(envs.make_env(cfg.env, delay=cfg.delay, episode_length=cfg.episode_length),
+                            cfg.num_envs)
+
+    def run(key):
+        k_reset, k_actions = jax.random.split(key)
+
+        def step(state, k):
+            action = jax.random.uniform(k, (cfg.num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            return env.step(state, action), None
+
+        keys = jax.random.split(k_actions, cfg.num_iterations * cfg.unroll_length)
+        return jax.lax.scan(step, env.reset(k_reset), keys)[0].obs
+
+    if seeds > 1:
+        return jax.jit(jax.vmap(run)).lower(ppo.seed_keys(range(seeds)))
+    return jax.jit(run).lower(jax.random.PRNGKey(0))
+
+
+def measure(steps: int, seeds: int, program: compilation.Compiled, repeats: int) -> dict:
+    """Time ``program`` (``steps`` env steps a seed): a first call, then the median of ``repeats``."""
     keys = program_keys(seeds)
     t0 = time.perf_counter()
     jax.block_until_ready(program.executable(keys))  # the first call also pays one-time costs
@@ -86,7 +114,7 @@ def measure(cfg: config_lib.TrainConfig, seeds: int, program: compilation.Compil
         "first_s": first_s,
         "run_s": run_s,
         "spread": (max(times) - min(times)) / run_s,
-        "steps_per_s": seeds * cfg.num_iterations * cfg.batch_size / run_s,
+        "steps_per_s": seeds * steps / run_s,
         "memory_mib": program.memory_bytes / 2**20,
     }
 
@@ -151,12 +179,18 @@ def main(args: Args) -> None:
         parallel_name = f"dcn, {args.devices} devices × {base.num_envs} envs"
         runs[parallel_name] = (dataclasses.replace(base, shaping="dcn", num_envs=args.devices * base.num_envs), 1)
         meshes[parallel_name] = devices.env_mesh(args.devices)
-    programs = compilation.compile_all(
-        {name: functools.partial(lower, *run, meshes.get(name)) for name, run in runs.items()}
-    )
+    lowering = {name: functools.partial(lower, *run, meshes.get(name)) for name, run in runs.items()}
+    physics_runs, physics_vmapped = {}, f"physics only, {args.seeds} seeds vmapped"
+    if args.physics:
+        physics_runs = {"physics only": 1, physics_vmapped: args.seeds}
+        lowering.update({name: functools.partial(lower_physics, base, seeds) for name, seeds in physics_runs.items()})
+    programs = compilation.compile_all(lowering)
     rows = {}
     for name, (cfg, seeds) in runs.items():
-        rows[name] = measure(cfg, seeds, programs[name], args.repeats)
+        rows[name] = measure(cfg.num_iterations * cfg.batch_size, seeds, programs[name], args.repeats)
+        print(name, rows[name], flush=True)
+    for name, seeds in physics_runs.items():
+        rows[name] = measure(base.num_iterations * base.batch_size, seeds, programs[name], args.repeats)
         print(name, rows[name], flush=True)
     vmapped = rows[vmapped_name]
 
@@ -171,6 +205,12 @@ def main(args: Args) -> None:
     lines.append("")
     lines.append(f"dcn / none steps/s: **{overhead:.2f}**; gcn / none: {rows['gcn']['steps_per_s'] / rows['none']['steps_per_s']:.2f}; "
                  f"{args.seeds} vmapped dcn seeds over {args.seeds} sequential runs (aggregate steps/s): **{gain:.2f}×**")
+    if args.physics:
+        physics_gain = rows[physics_vmapped]["steps_per_s"] / rows["physics only"]["steps_per_s"]
+        lines.append(f"\nthe physics alone (env steps, random actions, no learning), {args.seeds} vmapped seeds over "
+                     f"{args.seeds} sequential runs: **{physics_gain:.2f}×**; the physics takes "
+                     f"{rows['physics only']['run_s'] / rows['dcn']['run_s']:.0%} of a one-seed dcn run's time and "
+                     f"{rows[physics_vmapped]['run_s'] / vmapped['run_s']:.0%} of the vmapped run's")
     if args.devices > 1:
         efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
