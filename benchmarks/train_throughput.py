@@ -12,12 +12,12 @@ of sequential single-seed runs (aggregate steps/s ratio; the sequential time is 
 single-seed run's time times ``--seeds``). Each program is called once untimed for the table's
 "first call" (it also pays one-time costs), then ``--repeats`` more times; the figures are the
 median of those (the programs' times vary by a few percent from call to call). With
-``--profile``, a third call of each program runs under JAX's profiler and a second table splits
-its device time by stage of the iteration (:data:`dcnjax.ppo.STAGES`, see
+``--profile``, one more call of each program runs under JAX's profiler and a second table
+splits its device time by stage of the iteration (:data:`dcnjax.ppo.STAGES`, see
 :mod:`dcnjax.profiling`), with the operations that took most. With ``--physics``, the bare
 environment (the same envs stepped as often, random actions, no learning) is timed for one
-seed and vmapped seeds too: the gain from vmapping that the physics alone allows. Prints the tables and appends them
-to benchmarks/RESULTS.md.
+seed and vmapped seeds too: the gain from vmapping that the physics alone allows. Prints the
+tables and appends them to benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -68,11 +68,17 @@ class Args:
     """Append the table to benchmarks/RESULTS.md."""
 
 
+def program_keys(seeds: int) -> jax.Array:
+    return ppo.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
+
+
+def lower_for_seeds(fn, seeds: int) -> jax.stages.Lowered:
+    """``fn(key)`` jitted for one seed, or vmapped over ``seeds`` seeds' keys."""
+    return jax.jit(jax.vmap(fn) if seeds > 1 else fn).lower(program_keys(seeds))
+
+
 def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
-    train = ppo.make_train(cfg, mesh=mesh)
-    if seeds > 1:
-        return jax.jit(jax.vmap(train)).lower(ppo.seed_keys(range(seeds)))
-    return jax.jit(train).lower(jax.random.PRNGKey(0))
+    return lower_for_seeds(ppo.make_train(cfg, mesh=mesh), seeds)
 
 
 def lower_physics(cfg: config_lib.TrainConfig, seeds: int):
@@ -92,9 +98,7 @@ def lower_physics(cfg: config_lib.TrainConfig, seeds: int):
         keys = jax.random.split(k_actions, cfg.num_iterations * cfg.unroll_length)
         return jax.lax.scan(step, env.reset(k_reset), keys)[0].obs
 
-    if seeds > 1:
-        return jax.jit(jax.vmap(run)).lower(ppo.seed_keys(range(seeds)))
-    return jax.jit(run).lower(jax.random.PRNGKey(0))
+    return lower_for_seeds(run, seeds)
 
 
 def measure(steps: int, seeds: int, program: compilation.Compiled, repeats: int) -> dict:
@@ -117,10 +121,6 @@ def measure(steps: int, seeds: int, program: compilation.Compiled, repeats: int)
         "steps_per_s": seeds * steps / run_s,
         "memory_mib": program.memory_bytes / 2**20,
     }
-
-
-def program_keys(seeds: int) -> jax.Array:
-    return ppo.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
 
 
 def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_seed: dict[str, int],
@@ -182,15 +182,12 @@ def main(args: Args) -> None:
     lowering = {name: functools.partial(lower, *run, meshes.get(name)) for name, run in runs.items()}
     physics_runs, physics_vmapped = {}, f"physics only, {args.seeds} seeds vmapped"
     if args.physics:
-        physics_runs = {"physics only": 1, physics_vmapped: args.seeds}
-        lowering.update({name: functools.partial(lower_physics, base, seeds) for name, seeds in physics_runs.items()})
+        physics_runs = {"physics only": (base, 1), physics_vmapped: (base, args.seeds)}
+        lowering.update({name: functools.partial(lower_physics, *run) for name, run in physics_runs.items()})
     programs = compilation.compile_all(lowering)
     rows = {}
-    for name, (cfg, seeds) in runs.items():
+    for name, (cfg, seeds) in {**runs, **physics_runs}.items():
         rows[name] = measure(cfg.num_iterations * cfg.batch_size, seeds, programs[name], args.repeats)
-        print(name, rows[name], flush=True)
-    for name, seeds in physics_runs.items():
-        rows[name] = measure(base.num_iterations * base.batch_size, seeds, programs[name], args.repeats)
         print(name, rows[name], flush=True)
     vmapped = rows[vmapped_name]
 
@@ -219,8 +216,7 @@ def main(args: Args) -> None:
     report.record_benchmark(
         RESULTS, "train_throughput.py",
         f"{settings}; each program is called once, then {args.repeats} timed calls, steps/s from their median; "
-        f"the programs compile in "
-        f"parallel threads before any runs (so compile times overlap).",
+        f"the programs compile in parallel threads before any runs (so compile times overlap).",
         "\n".join(lines), append=args.record,
     )
     if args.profile:  # recorded on its own, after the timings are safe

@@ -218,7 +218,6 @@ def profile(executable, *args, scopes: Sequence[str]) -> tuple[Any, Profile]:
     return out, Profile(wall_s, by_scope, ops)
 
 
-
 def attribute(
     totals: dict[str, float], counts: dict[str, int], table: dict[str, tuple[str, str]], scopes: Sequence[str]
 ) -> tuple[dict[str, float], list[Op]]:

@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import optax
 import pytest
 
 import dcnjax
@@ -65,8 +66,6 @@ def test_precomputed_node_potentials_and_jit_agree():
 
 
 def test_fit_network_is_the_optimizer_loop_and_lowers_the_loss():
-    import optax
-
     g, params, _ = tabular_graph(5)
     M, _ = dcnjax.graph_operator(g)
     optimizer = optax.adam(1e-2)
