@@ -55,6 +55,10 @@ class Args:
     overrides: tuple[str, ...] = ()
     """Other TrainConfig fields as KEY=VALUE for every run, e.g. shaped_critic=false or
     dcn_steps=1 (ablations that locate the shaping overhead)."""
+    ablations: tuple[str, ...] = ()
+    """Also one-seed dcn runs with other settings, each a space-separated list of KEY=VALUE
+    overrides, e.g. "pagerank_solver=solve": what a setting costs or saves, measured in the
+    same run as the others."""
     profile: bool = False
     """Also profile one more call of each program: device ms per iteration by stage."""
     top_ops: int = 8
@@ -66,6 +70,11 @@ class Args:
     seed's envs and for the vmapped seeds': the seed-vmapping gain the physics alone allows."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
+
+
+#: Fields no --overrides or --ablations may set, and what to use instead.
+RESERVED = {"env": "use --env", "num_envs": "use --num-envs", "total_steps": "use --iterations",
+            "shaping": "the benchmark runs none, gcn and dcn itself"}
 
 
 def program_keys(seeds: int) -> jax.Array:
@@ -153,11 +162,9 @@ def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_s
 
 def base_config(args: Args) -> config_lib.TrainConfig:
     """The config every run shares (``shaping`` aside); ``ValueError`` if a flag is invalid."""
-    reserved = {"env": "use --env", "num_envs": "use --num-envs", "total_steps": "use --iterations",
-                "shaping": "the benchmark runs none, gcn and dcn itself"}
     if args.repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
-    base = config_lib.preset(args.preset, env=args.env, **config_lib.parse_overrides(args.overrides, reserved))
+    base = config_lib.preset(args.preset, env=args.env, **config_lib.parse_overrides(args.overrides, RESERVED))
     if args.num_envs is not None:
         base = dataclasses.replace(base, num_envs=args.num_envs)
     return dataclasses.replace(base, total_steps=args.iterations * base.batch_size)
@@ -166,12 +173,15 @@ def base_config(args: Args) -> config_lib.TrainConfig:
 def main(args: Args) -> None:
     try:
         base = base_config(args)
+        ablation_configs = {"dcn, " + " ".join(a.split()): dataclasses.replace(
+            base, shaping="dcn", **config_lib.parse_overrides(a.split(), RESERVED, "--ablations")) for a in args.ablations}
     except ValueError as e:  # a bad flag or config field: one line, not a traceback
         raise SystemExit(f"error: {e}") from None
     info = report.environment_info()
     print(f"device {info['device']}, jax {info['versions']['jax']}; {args.env}, {base.num_envs} envs × "
           f"{base.unroll_length} steps, {base.num_iterations} iterations")
     runs = {method: (dataclasses.replace(base, shaping=method), 1) for method in ("none", "gcn", "dcn")}
+    runs.update({name: (cfg, 1) for name, cfg in ablation_configs.items()})
     vmapped_name = f"dcn, {args.seeds} seeds vmapped"
     runs[vmapped_name] = (dataclasses.replace(base, shaping="dcn"), args.seeds)
     meshes = {}
@@ -202,6 +212,9 @@ def main(args: Args) -> None:
     lines.append("")
     lines.append(f"dcn / none steps/s: **{overhead:.2f}**; gcn / none: {rows['gcn']['steps_per_s'] / rows['none']['steps_per_s']:.2f}; "
                  f"{args.seeds} vmapped dcn seeds over {args.seeds} sequential runs (aggregate steps/s): **{gain:.2f}×**")
+    if ablation_configs:
+        lines.append("\nablations, steps/s over none's: " + "; ".join(
+            f"{name}: **{rows[name]['steps_per_s'] / rows['none']['steps_per_s']:.2f}**" for name in ablation_configs))
     if args.physics:
         physics_gain = rows[physics_vmapped]["steps_per_s"] / rows["physics only"]["steps_per_s"]
         lines.append(f"\nthe physics alone (env steps, random actions, no learning), {args.seeds} vmapped seeds over "

@@ -62,6 +62,7 @@ class TrainConfig:
     mu: float = ShapingConfig.mu
     eta: float = ShapingConfig.eta
     operator_variant: Literal["self_loops", "teleport"] = ShapingConfig.variant
+    pagerank_solver: Literal["power", "solve"] = ShapingConfig.solver
     pagerank_tol: float = ShapingConfig.tol
     pagerank_max_iters: int = ShapingConfig.max_iters
     pagerank_check_every: int = ShapingConfig.check_every
@@ -97,6 +98,7 @@ class TrainConfig:
             operator="dcn" if self.shaping == "none" else self.shaping,
             mu=self.mu,
             variant=self.operator_variant,
+            solver=self.pagerank_solver,
             tol=self.pagerank_tol,
             max_iters=self.pagerank_max_iters,
             check_every=self.pagerank_check_every,
@@ -161,11 +163,11 @@ def validate(c: TrainConfig) -> None:
     c.shaping_config
 
 
-def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = None) -> dict:
+def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = None, flag: str = "--overrides") -> dict:
     """``KEY=VALUE`` strings (a command line's ``--overrides``) as :class:`TrainConfig` field
     values, typed like the field's default (``true``/``false`` for booleans, ``64,64`` for
     tuples). ``reserved`` maps fields the caller sets itself to what to say instead (e.g.
-    ``{"env": "use --envs"}``).
+    ``{"env": "use --envs"}``); ``flag`` names the option in error messages.
 
     Raises:
       ValueError: one line naming the bad item (no ``=``, a reserved or unknown field, a value
@@ -177,11 +179,11 @@ def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = N
     for item in items:
         key, sep, text = item.partition("=")
         if not sep:
-            raise ValueError(f"--overrides {item!r}: expected KEY=VALUE")
+            raise ValueError(f"{flag} {item!r}: expected KEY=VALUE")
         if key in reserved:
-            raise ValueError(f"--overrides {key}: {reserved[key]}")
+            raise ValueError(f"{flag} {key}: {reserved[key]}")
         if key not in fields:
-            raise ValueError(f"--overrides {key}: not a TrainConfig field; valid: {', '.join(sorted(set(fields) - set(reserved)))}")
+            raise ValueError(f"{flag} {key}: not a TrainConfig field; valid: {', '.join(sorted(set(fields) - set(reserved)))}")
         default = fields[key].default
         try:
             if isinstance(default, bool):
@@ -193,7 +195,7 @@ def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = N
             else:
                 value = type(default)(text)
         except ValueError:
-            raise ValueError(f"--overrides {key}={text!r}: expected a {type(default).__name__}") from None
+            raise ValueError(f"{flag} {key}={text!r}: expected a {type(default).__name__}") from None
         parsed[key] = value
     return parsed
 

@@ -131,7 +131,9 @@ def pagerank(
     µs, more than a step at n = 4096), so testing every step would make the loop latency-bound.
     The result is then the first ``k`` in ``check_every, 2·check_every, …`` (or ``max_iters``)
     at which the rule holds: at most ``check_every − 1`` extra steps, each of which only
-    shrinks the error.
+    shrinks the error. With ``check_every >= max_iters`` there is no loop at all: exactly
+    ``max_iters`` steps in a fixed-length scan, with no device-to-host round trip (the residual
+    still reports how far from ``tol`` the result is).
 
     Args:
       P: row-stochastic ``(n, n)`` matrix, dense or a 2-D
@@ -182,9 +184,11 @@ def pagerank(
     def trip(carry):
         return jax.lax.scan(step, carry, length=check_every, unroll=True)[0]
 
-    x, k, residual = jax.lax.while_loop(
-        cond, trip, (x0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype))
-    )
+    carry = (x0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype))
+    if check_every >= max_iters:  # one trip: a fixed-length scan, no loop condition to test
+        x, k, residual = jax.lax.scan(step, carry, length=max_iters, unroll=True)[0]
+    else:
+        x, k, residual = jax.lax.while_loop(cond, trip, carry)
     return PageRankResult(pi=x, iterations=k, residual=residual)
 
 

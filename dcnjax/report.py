@@ -6,6 +6,7 @@ import io
 import json
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import time
@@ -70,6 +71,11 @@ def environment_info() -> dict:
     }
 
 
+def command_line() -> str:
+    """This process's command, ``python`` and its arguments, quoted so a shell reruns it as is."""
+    return shlex.join(["python", *sys.argv])
+
+
 def record_benchmark(path: Path, script: str, details: str, table: str, *, append: bool = True) -> None:
     """Print a benchmark's table and (with ``append``) add it to ``path`` under a heading naming
     the script, the time, the exact command (with the :data:`RECORDED_VARIABLES` that are set),
@@ -78,10 +84,10 @@ def record_benchmark(path: Path, script: str, details: str, table: str, *, appen
     if not append:
         return
     info = environment_info()
-    variables = "".join(f"{name}={value} " for name, value in info["variables"].items())
+    variables = "".join(f"{name}={shlex.quote(value)} " for name, value in info["variables"].items())
     header = (
         f"\n## {script} — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n\n"
-        f"Command: `{variables}python {' '.join(sys.argv)}`  \n"
+        f"Command: `{variables}{command_line()}`  \n"
         f"Device: {info['device']} ({info['cpu_count']} CPU cores); jax {info['versions']['jax']}, "
         f"jaxlib {info['versions']['jaxlib']}; dcnjax commit {info['commit'] or 'unknown'}; {details}\n\n"
     )

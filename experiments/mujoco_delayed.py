@@ -210,7 +210,7 @@ def main(args: Args) -> Path:
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
     out = prepare_out(args, seeds)
     info = report.environment_info()
-    command = " ".join(["python", *sys.argv])
+    command = report.command_line()
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
     records = report.read_records(out / "results.jsonl") if (out / "results.jsonl").exists() else []
     finished = {(r["env"], r["method"]) for r in records}

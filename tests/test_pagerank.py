@@ -98,6 +98,22 @@ def test_iteration_cap_is_respected(check_every):
     np.testing.assert_array_equal(result.residual, seven.residual)
 
 
+def test_one_trip_is_a_fixed_scan_with_no_loop_condition():
+    """check_every >= max_iters: exactly max_iters steps and no while loop (no host round trip
+    on a GPU); the same answer as the loop's."""
+    P = jnp.asarray(row_normalise(np.eye(30, k=1) + np.eye(30, k=-1)), jnp.float32)
+
+    def run(check_every):
+        return lambda P: dcnjax.pagerank(P, 0.01, tol=1e-12, max_iters=16, check_every=check_every)
+
+    fixed, looped = run(16)(P), run(1)(P)
+    assert int(fixed.iterations) == int(looped.iterations) == 16
+    np.testing.assert_array_equal(fixed.pi, looped.pi)
+    np.testing.assert_array_equal(fixed.residual, looped.residual)
+    assert "while" not in str(jax.make_jaxpr(run(16))(P))
+    assert "while" in str(jax.make_jaxpr(run(8))(P))  # negative control: two trips need the loop
+
+
 @pytest.mark.parametrize("mu", MUS)
 def test_warm_start_converges_in_fewer_iterations(mu):
     A = random_weighted(40, density=0.2, seed=5)

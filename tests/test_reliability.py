@@ -3,6 +3,8 @@
 import dataclasses
 import json
 import os
+import re
+import shlex
 import subprocess
 import sys
 import time
@@ -250,6 +252,7 @@ def refused(script, **flags) -> str:
     (dict(overrides=("gamma=high",)), "expected a float"),
     (dict(overrides=("total_steps=5",)), "use --total-steps"),
     (dict(overrides=("momentum=0.9",)), "not a TrainConfig field"),
+    (dict(overrides=("pagerank_solver=lu",)), "solver must be one of ('power', 'solve')"),
 ])
 def test_bad_flags_are_refused_before_compiling(script, tmp_path, flags, words):
     assert words in refused(script, out=tmp_path / "out", **flags)
@@ -344,6 +347,17 @@ def test_benchmark_records_name_the_variables_they_ran_under(tmp_path, monkeypat
     assert "Command: `JAX_DEFAULT_MATMUL_PRECISION=highest python " in precise and "| b |" in precise
     assert report.environment_info()["variables"] == {"JAX_DEFAULT_MATMUL_PRECISION": "highest"} | (
         {"XLA_FLAGS": os.environ["XLA_FLAGS"]} if "XLA_FLAGS" in os.environ else {})
+
+
+def test_benchmark_records_quote_their_command_so_a_shell_reruns_it(tmp_path, monkeypatch):
+    argv = ["benchmarks/bench.py", "--ablations", "delta=1.0 mu=0.05", "dcn_steps=1"]
+    monkeypatch.setattr(sys, "argv", argv)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_a=1 --xla_b=2")
+    monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
+    report.record_benchmark(tmp_path / "RESULTS.md", "bench.py", "run", "| a |")
+    command = re.search(r"Command: `(.*)`", (tmp_path / "RESULTS.md").read_text()).group(1)
+    assert shlex.split(command) == ["XLA_FLAGS=--xla_a=1 --xla_b=2", "python", *argv]
+    assert shlex.split(command.replace("'", "")) != ["XLA_FLAGS=--xla_a=1 --xla_b=2", "python", *argv]  # the quotes matter
 
 
 def test_a_checkpoint_write_cut_short_leaves_the_previous_one_usable(tmp_path):

@@ -144,7 +144,7 @@ def test_presets():
 @pytest.mark.parametrize("options", [
     dict(graph_mode="trajectory", graph_nodes=8 * 16, potential="alpha_beta", label_mode="positive"),
     dict(operator_variant="teleport", binary_edges=True, graph_assignment="centroids", graph_nodes=12,
-         graph_decay=0.9, shaped_critic=False),
+         graph_decay=0.9, shaped_critic=False, pagerank_solver="solve"),
 ])
 def test_graph_and_operator_options_run_end_to_end(options):
     cfg = dataclasses.replace(FAST, **options)
@@ -152,7 +152,8 @@ def test_graph_and_operator_options_run_end_to_end(options):
     for name in ppo.METRIC_NAMES:
         if name not in ("true_return", "delayed_return"):  # NaN until an episode ends
             assert np.all(np.isfinite(m[name])), name
-    assert np.all(m["pagerank_iterations"][cfg.warmup_batches:] >= 1)
+    iterations = m["pagerank_iterations"][cfg.warmup_batches:]
+    assert np.all(iterations >= 1) if cfg.pagerank_solver == "power" else np.all(iterations == 0)
     assert state.shaping.node_phi.shape == (cfg.graph_nodes,)
 
 
