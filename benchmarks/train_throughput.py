@@ -173,8 +173,11 @@ def base_config(args: Args) -> config_lib.TrainConfig:
 def main(args: Args) -> None:
     try:
         base = base_config(args)
-        ablation_configs = {"dcn, " + " ".join(a.split()): dataclasses.replace(
-            base, shaping="dcn", **config_lib.parse_overrides(a.split(), RESERVED, "--ablations")) for a in args.ablations}
+        ablation_configs = {
+            "dcn, " + " ".join(a.split()):
+                dataclasses.replace(base, shaping="dcn", **config_lib.parse_overrides(a.split(), RESERVED, "--ablations"))
+            for a in args.ablations
+        }
     except ValueError as e:  # a bad flag or config field: one line, not a traceback
         raise SystemExit(f"error: {e}") from None
     info = report.environment_info()

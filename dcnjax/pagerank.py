@@ -182,11 +182,11 @@ def pagerank(
         ), None
 
     def trip(carry):
-        return jax.lax.scan(step, carry, length=check_every, unroll=True)[0]
+        return jax.lax.scan(step, carry, length=min(check_every, max_iters), unroll=True)[0]
 
     carry = (x0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype))
-    if check_every >= max_iters:  # one trip: a fixed-length scan, no loop condition to test
-        x, k, residual = jax.lax.scan(step, carry, length=max_iters, unroll=True)[0]
+    if check_every >= max_iters:  # one trip runs every step: no loop condition to test
+        x, k, residual = trip(carry)
     else:
         x, k, residual = jax.lax.while_loop(cond, trip, carry)
     return PageRankResult(pi=x, iterations=k, residual=residual)

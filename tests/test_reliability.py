@@ -352,8 +352,9 @@ def test_benchmark_records_name_the_variables_they_ran_under(tmp_path, monkeypat
 def test_benchmark_records_quote_their_command_so_a_shell_reruns_it(tmp_path, monkeypatch):
     argv = ["benchmarks/bench.py", "--ablations", "delta=1.0 mu=0.05", "dcn_steps=1"]
     monkeypatch.setattr(sys, "argv", argv)
+    for name in report.RECORDED_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("XLA_FLAGS", "--xla_a=1 --xla_b=2")
-    monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
     report.record_benchmark(tmp_path / "RESULTS.md", "bench.py", "run", "| a |")
     command = re.search(r"Command: `(.*)`", (tmp_path / "RESULTS.md").read_text()).group(1)
     assert shlex.split(command) == ["XLA_FLAGS=--xla_a=1 --xla_b=2", "python", *argv]

@@ -153,7 +153,10 @@ def test_graph_and_operator_options_run_end_to_end(options):
         if name not in ("true_return", "delayed_return"):  # NaN until an episode ends
             assert np.all(np.isfinite(m[name])), name
     iterations = m["pagerank_iterations"][cfg.warmup_batches:]
-    assert np.all(iterations >= 1) if cfg.pagerank_solver == "power" else np.all(iterations == 0)
+    if cfg.pagerank_solver == "power":
+        assert np.all(iterations >= 1)
+    else:  # the direct solve runs no power steps
+        assert np.all(iterations == 0)
     assert state.shaping.node_phi.shape == (cfg.graph_nodes,)
 
 
