@@ -12,6 +12,8 @@ from dcnjax.graph import ASSIGNMENTS, GRAPH_MODES
 from dcnjax.shaping import ShapingConfig
 
 SHAPING_METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
+GRAPH_STATISTICS: tuple[str, ...] = ("running", "frozen")
+POTENTIAL_CONTROLS: tuple[str, ...] = ("none", "shuffled", "constant")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -22,6 +24,18 @@ class TrainConfig:
     each iteration collects ``num_envs × unroll_length`` of them, so a run has
     ``total_steps // (num_envs · unroll_length)`` batches; with observation normalisation the
     first batch is a warm-up that only primes the statistics.
+
+    Reward: with ``normalize_rewards`` (the default, for every method) the reward PPO, the
+    graph and the shaping see is the environment's (delayed) reward divided by a running std
+    of its discounted return and clipped to ±``reward_clip``
+    (:mod:`dcnjax.reward_normalization`), then multiplied by ``reward_scale``.
+
+    Graph input: states enter the graph normalised by the policy's running observation
+    statistics (``graph_statistics="running"``) or by a copy of them that stops following
+    them after iteration ``graph_freeze_iteration`` (``"frozen"``), so that a state keeps its
+    node. ``potential_control`` replaces the Φ that shapes by a negative control: the DCN's
+    Φ permuted across nodes once per run (``"shuffled"``: the same values, no information) or
+    its mean at every node (``"constant"``).
     """
 
     # Environment
@@ -46,19 +60,24 @@ class TrainConfig:
     max_grad_norm: float = 1.0
     reward_scale: float = 1.0
     normalize_observations: bool = True
+    normalize_rewards: bool = True
+    reward_clip: float = 10.0
     policy_hidden: tuple[int, ...] = (32, 32, 32, 32)
     value_hidden: tuple[int, ...] = (256, 256, 256)
     # Shaping (seed Table 1: μ 0.01, λ = η 10, δ 0.9)
     delta: float = 0.9
-    shaped_critic: bool = True
+    shaped_critic: bool = False
     shaping_scale: float = 1.0
     graph_nodes: int = 256
     graph_mode: Literal["abstract", "trajectory"] = "abstract"
     graph_assignment: Literal["simhash", "centroids"] = "simhash"
     graph_decay: float = 1.0
+    graph_statistics: Literal["running", "frozen"] = "frozen"
+    graph_freeze_iteration: int = 10
+    potential_control: Literal["none", "shuffled", "constant"] = "none"
     dcn_every: int = 1
-    dcn_steps: int = 10
-    dcn_learning_rate: float = 1e-3
+    dcn_steps: int = 20
+    dcn_learning_rate: float = 3e-3
     mu: float = ShapingConfig.mu
     eta: float = ShapingConfig.eta
     operator_variant: Literal["self_loops", "teleport"] = ShapingConfig.variant
@@ -68,7 +87,11 @@ class TrainConfig:
     pagerank_check_every: int = ShapingConfig.check_every
     binary_edges: bool = ShapingConfig.binary_edges
     potential: Literal["beta", "alpha_beta"] = ShapingConfig.potential
-    label_mode: Literal["minmax", "positive"] = ShapingConfig.label_mode
+    label_source: Literal["return", "reward"] = ShapingConfig.label_source
+    label_mode: Literal["rank", "minmax", "positive"] = ShapingConfig.label_mode
+    label_prior: float = ShapingConfig.label_prior
+    label_min_visits: float = ShapingConfig.label_min_visits
+    label_lambda: float = 1.0
     dcn_hidden: int = ShapingConfig.hidden
     # Reliability: what a NaN/inf (or unconverged PageRank) does, see dcnjax.health
     on_nonfinite: Literal["skip", "stop"] = "skip"
@@ -106,7 +129,10 @@ class TrainConfig:
             potential=self.potential,
             eta=self.eta,
             hidden=self.dcn_hidden,
+            label_source=self.label_source,
             label_mode=self.label_mode,
+            label_prior=self.label_prior,
+            label_min_visits=self.label_min_visits,
         )
 
 
@@ -136,12 +162,19 @@ def validate(c: TrainConfig) -> None:
         )
     for name in ("learning_rate", "clip_eps", "max_grad_norm", "reward_scale", "dcn_learning_rate"):
         _positive(name, getattr(c, name))
+    if not (isinstance(c.reward_clip, (int, float)) and c.reward_clip > 0):  # inf: no clipping
+        raise ValueError(f"reward_clip must be a positive number (inf for none), got {c.reward_clip!r}")
+    validation.check_choice("graph_statistics", c.graph_statistics, GRAPH_STATISTICS)
+    validation.check_choice("potential_control", c.potential_control, POTENTIAL_CONTROLS)
+    if not (isinstance(c.graph_freeze_iteration, int) and c.graph_freeze_iteration >= 0):
+        raise ValueError(f"graph_freeze_iteration must be an integer >= 0, got {c.graph_freeze_iteration!r}")
     for name in ("entropy_coef", "value_coef", "shaping_scale"):
         value = getattr(c, name)
         if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be >= 0, got {value!r}")
     validation.check_unit_interval("gamma", c.gamma, closed_low=False)
     validation.check_unit_interval("gae_lambda", c.gae_lambda)
+    validation.check_unit_interval("label_lambda", c.label_lambda)
     validation.check_unit_interval("delta", c.delta)
     validation.check_choice("graph_mode", c.graph_mode, GRAPH_MODES)
     validation.check_choice("graph_assignment", c.graph_assignment, ASSIGNMENTS)
@@ -211,7 +244,7 @@ PRESETS: dict[str, TrainConfig] = {
     ),
     "cpu": TrainConfig(
         num_envs=24, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
-        graph_nodes=128, dcn_steps=5, policy_hidden=(64, 64), value_hidden=(64, 64),
+        graph_nodes=128, policy_hidden=(64, 64), value_hidden=(64, 64),
     ),
 }
 

@@ -50,6 +50,56 @@ def _patch_brax_fluid_clip() -> None:
 
 _patch_brax_fluid_clip()
 
+class Corridor(brax_envs.Env):
+    """A small delayed-reward task with directed structure, for positive controls (pure JAX).
+
+    A point at x ∈ [0, 1] starts anywhere (uniform on [0, ``start_spread``]) and moves by its
+    action a ∈ [−1, 1]: forward slowly, x' = x + ``forward``·a for a > 0, back fast,
+    x' = x + ``backward``·a for a < 0 (clipped to [0, 1]), so the transition graph is
+    directed: the way up is a chain of short steps, the way down a few long jumps. The reward
+    is the new position, r = x' (the further, the better; the best policy climbs and stays at
+    1). Delayed by :class:`DelayedRewardWrapper`, the payouts no longer say which actions moved
+    the point; a potential that grows with x says it at every step. There is no termination.
+
+    The observation is x, or with ``features`` > 0 also ``features/2`` sinusoids of it. With
+    the one-dimensional observation, use ``graph_assignment="centroids"``: random hyperplanes
+    through the mean of a line cut it into two nodes only, while random centroids on it cut
+    it into a chain of intervals.
+    """
+
+    def __init__(self, forward: float = 0.04, backward: float = 0.12, start_spread: float = 1.0,
+                 features: int = 0, **_):
+        self.forward, self.backward, self.start_spread = forward, backward, start_spread
+        self.frequencies = jnp.pi * jnp.arange(1, features // 2 + 1, dtype=jnp.float32)
+
+    @property
+    def observation_size(self) -> int:
+        return 1 + 2 * len(self.frequencies)
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def backend(self) -> str:
+        return "jax"
+
+    def _obs(self, x):
+        return jnp.concatenate([x[None], jnp.sin(self.frequencies * x), jnp.cos(self.frequencies * x)])
+
+    def reset(self, rng: jax.Array) -> brax_envs.State:
+        x = jax.random.uniform(rng, (), minval=0.0, maxval=self.start_spread)
+        zero = jnp.zeros(())
+        return brax_envs.State(pipeline_state=x, obs=self._obs(x), reward=zero, done=zero, metrics={}, info={})
+
+    def step(self, state: brax_envs.State, action: jax.Array) -> brax_envs.State:
+        a = jnp.clip(action[0], -1.0, 1.0)
+        x = jnp.clip(state.pipeline_state + jnp.where(a > 0, self.forward, self.backward) * a, 0.0, 1.0)
+        return state.replace(pipeline_state=x, obs=self._obs(x), reward=x, done=jnp.zeros(()))
+
+
+brax_envs.register_environment("corridor", Corridor)
+
 #: The delayed-reward study's environments and the Brax backend each runs on.
 MUJOCO_ENVS: dict[str, str] = {
     "halfcheetah": "mjx",
@@ -64,6 +114,7 @@ SMALL_ENVS: dict[str, str] = {
     "inverted_pendulum": "mjx",
     "inverted_double_pendulum": "mjx",
     "fast": "generalized",  # Brax's trivial unit-test env; the backend is unused
+    "corridor": "jax",  # dcnjax's positive-control task (Corridor); pure JAX, no physics backend
 }
 ENVIRONMENTS: dict[str, str] = {**MUJOCO_ENVS, **SMALL_ENVS}
 

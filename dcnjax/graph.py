@@ -17,7 +17,8 @@ disjoint chains, on which M_d is only a re-weighted M_u. Two modes (SPEC, "The g
 
 Per-node statistics are kept for the *source* state of each transition (``r(s, a)`` belongs to
 ``s``, as P(O = 1 | S_t, A_t) = f(r(S_t, A_t)) in seed §3.2): node features are mean
-observations, labels P(O | S) come from mean rewards (:func:`node_labels`).
+observations; the labels P(O | S) come from each node's mean return-to-go (by default) or mean
+reward (:func:`node_labels`).
 
 All functions are pure and jit-able; adding transitions has no Python-side growth and works
 under ``jax.vmap`` over a batch of graphs.
@@ -33,13 +34,16 @@ import jax.numpy as jnp
 from flax import struct
 
 from dcnjax import validation
+from dcnjax.diagnostics import average_ranks
 
 GraphMode = Literal["abstract", "trajectory"]
 Assignment = Literal["simhash", "centroids"]
-LabelMode = Literal["minmax", "positive"]
+LabelSource = Literal["return", "reward"]
+LabelMode = Literal["rank", "minmax", "positive"]
 GRAPH_MODES: tuple[str, ...] = ("abstract", "trajectory")
 ASSIGNMENTS: tuple[str, ...] = ("simhash", "centroids")
-LABEL_MODES: tuple[str, ...] = ("minmax", "positive")
+LABEL_SOURCES: tuple[str, ...] = ("return", "reward")
+LABEL_MODES: tuple[str, ...] = ("rank", "minmax", "positive")
 
 
 @struct.dataclass
@@ -51,6 +55,7 @@ class TransitionGraph:
       visits: ``(n,)`` weight of transitions leaving each node.
       feature_sum: ``(n, d)`` sum of the source observations of those transitions.
       reward_sum: ``(n,)`` sum of their rewards.
+      return_sum: ``(n,)`` sum of their returns-to-go (what the caller passes as ``returns``).
       reward_events: ``(n,)`` weight of those with a non-zero reward.
       anchors: the assignment's parameters: ``(d, log₂ n)`` hyperplanes (simhash), ``(n, d)``
         centroids, or an empty ``(0, d)`` array (trajectory mode, which reads ``feature_sum``).
@@ -64,6 +69,7 @@ class TransitionGraph:
     visits: jax.Array
     feature_sum: jax.Array
     reward_sum: jax.Array
+    return_sum: jax.Array
     reward_events: jax.Array
     anchors: jax.Array
     cursor: jax.Array
@@ -142,6 +148,7 @@ def create_graph(
         visits=zeros,
         feature_sum=jnp.zeros((num_nodes, obs_dim), dtype),
         reward_sum=zeros,
+        return_sum=zeros,
         reward_events=zeros,
         anchors=anchors,
         cursor=jnp.asarray(0, jnp.int32),
@@ -190,8 +197,13 @@ def add_transitions(
     next_obs: jax.Array,
     reward: jax.Array,
     done: jax.Array,
+    returns: jax.Array | None = None,
 ) -> TransitionGraph:
     """Add a batch of transitions (s, s', r, done) to the graph (Algorithm 1, line 4).
+
+    ``returns``, shaped like ``reward``, is each transition's return-to-go from s (the trainer
+    passes its λ-return targets), accumulated per node for the ``"return"`` labels; ``None``
+    adds zeros.
 
     Abstract mode: ``obs``/``next_obs`` of shape ``(..., d)`` with any leading batch axes,
     ``reward``/``done`` of shape ``(...)``; ``next_obs`` must be the true successor (the terminal
@@ -209,15 +221,19 @@ def add_transitions(
     batch = tuple(jnp.shape(obs)[:-1])
     if tuple(jnp.shape(next_obs)) != tuple(jnp.shape(obs)):
         raise ValueError(f"next_obs must have the shape of obs {jnp.shape(obs)}, got {jnp.shape(next_obs)}")
-    for name, x in (("reward", reward), ("done", done)):
+    if returns is None:
+        returns = jnp.zeros(batch, graph.counts.dtype)
+    for name, x in (("reward", reward), ("done", done), ("returns", returns)):
         if tuple(jnp.shape(x)) != batch:
             raise ValueError(f"{name} must have shape {batch} (obs without its last axis), got {jnp.shape(x)}")
     validation.check_finite("reward", reward)
+    validation.check_finite("returns", returns)
     dtype = graph.counts.dtype
     obs = jnp.asarray(obs, dtype)
     reward = jnp.asarray(reward, dtype)
+    returns = jnp.asarray(returns, dtype)
     if graph.mode == "trajectory":
-        return _add_trajectory(graph, obs, reward, jnp.asarray(done))
+        return _add_trajectory(graph, obs, reward, returns, jnp.asarray(done))
 
     src = assign_nodes(graph, obs).reshape(-1)
     dst = assign_nodes(graph, next_obs).reshape(-1)
@@ -230,6 +246,7 @@ def add_transitions(
             visits=g.visits * g.decay,
             feature_sum=g.feature_sum * g.decay,
             reward_sum=g.reward_sum * g.decay,
+            return_sum=g.return_sum * g.decay,
             reward_events=g.reward_events * g.decay,
             num_transitions=g.num_transitions * g.decay,
         )
@@ -238,14 +255,15 @@ def add_transitions(
         visits=g.visits.at[src].add(1.0),
         feature_sum=g.feature_sum.at[src].add(flat_obs),
         reward_sum=g.reward_sum.at[src].add(flat_reward),
+        return_sum=g.return_sum.at[src].add(returns.reshape(-1)),
         reward_events=g.reward_events.at[src].add((flat_reward != 0).astype(dtype)),
         num_transitions=g.num_transitions + src.shape[0],
     )
 
 
-def _add_trajectory(graph: TransitionGraph, obs, reward, done) -> TransitionGraph:
+def _add_trajectory(graph: TransitionGraph, obs, reward, returns, done) -> TransitionGraph:
     if obs.ndim == 2:
-        obs, reward, done = obs[:, None], reward[:, None], done[:, None]
+        obs, reward, returns, done = obs[:, None], reward[:, None], returns[:, None], done[:, None]
     if obs.ndim != 3:
         raise ValueError(f"trajectory graphs take obs of shape (T, E, d) or (T, d), got {obs.shape}")
     T, E, _ = obs.shape
@@ -264,6 +282,7 @@ def _add_trajectory(graph: TransitionGraph, obs, reward, done) -> TransitionGrap
         visits=graph.visits.at[flat].set(1.0),
         feature_sum=graph.feature_sum.at[flat].set(obs.reshape(T * E, -1)),
         reward_sum=graph.reward_sum.at[flat].set(reward.reshape(-1)),
+        return_sum=graph.return_sum.at[flat].set(returns.reshape(-1)),
         reward_events=graph.reward_events.at[flat].set((reward.reshape(-1) != 0).astype(dtype)),
         cursor=(graph.cursor + T * E) % n,
         num_transitions=graph.num_transitions + T * E,
@@ -277,38 +296,92 @@ def node_features(graph: TransitionGraph) -> jax.Array:
     return graph.feature_sum * scale[:, None]
 
 
+def _per_visit(graph: TransitionGraph, total: jax.Array) -> jax.Array:
+    visited = graph.visits > 0
+    return jnp.where(visited, total / jnp.where(visited, graph.visits, 1.0), 0.0)
+
+
 def mean_rewards(graph: TransitionGraph) -> jax.Array:
     """Mean reward of the transitions leaving each node, ``(n,)`` (0 where unvisited)."""
-    visited = graph.visits > 0
-    return jnp.where(visited, graph.reward_sum / jnp.where(visited, graph.visits, 1.0), 0.0)
+    return _per_visit(graph, graph.reward_sum)
 
 
-def node_labels(graph: TransitionGraph, mode: LabelMode = "minmax") -> tuple[jax.Array, jax.Array]:
+def mean_returns(graph: TransitionGraph) -> jax.Array:
+    """Mean return-to-go of the transitions leaving each node, ``(n,)`` (0 where unvisited)."""
+    return _per_visit(graph, graph.return_sum)
+
+
+def shrunk_means(graph: TransitionGraph, source: LabelSource = "return", prior: float = 0.0) -> jax.Array:
+    """Each node's mean return-to-go (or reward) shrunk towards the graph's overall mean:
+    (Σ_node x + k · x̄) / (visits + k), k = ``prior`` visits' worth of the mean x̄ of all
+    transitions. A node seen a few times sits near x̄; one seen often keeps its own mean
+    (empirical-Bayes shrinkage, the posterior mean under a prior of strength k). ``prior=0``
+    gives the plain means."""
+    validation.check_choice("label source", source, LABEL_SOURCES)
+    total = graph.return_sum if source == "return" else graph.reward_sum
+    weight = jnp.sum(graph.visits)
+    overall = jnp.sum(total) / jnp.where(weight > 0, weight, 1.0)
+    denominator = graph.visits + prior
+    return jnp.where(denominator > 0, (total + prior * overall) / jnp.where(denominator > 0, denominator, 1.0), 0.0)
+
+
+def labelled_nodes(graph: TransitionGraph, source: LabelSource = "return", min_visits: float = 0.0) -> jax.Array:
+    """The nodes that get a label, ``(n,)`` bool: visited at least ``min_visits`` times (and at
+    all), and, for ``source="reward"``, rewarding (≥ 1 non-zero reward, φ_GCN's rewarding
+    states)."""
+    validation.check_choice("label source", source, LABEL_SOURCES)
+    mask = (graph.visits > 0) & (graph.visits >= min_visits)
+    return mask & (graph.reward_events > 0) if source == "reward" else mask
+
+
+def node_labels(
+    graph: TransitionGraph,
+    mode: LabelMode = "rank",
+    *,
+    source: LabelSource = "return",
+    prior: float = 10.0,
+    min_visits: float = 10.0,
+) -> tuple[jax.Array, jax.Array]:
     """Soft labels P(O = 1 | S) and the mask of labelled nodes (eq. 15's targets).
 
-    The labelled nodes are the *rewarding* ones, those with at least one non-zero reward
-    (φ_GCN's rewarding states); every other node is left to the propagation loss.
+    Each node's value is its mean return-to-go (``source="return"``, the default) or mean
+    immediate reward (``"reward"``), shrunk towards the overall mean by ``prior`` visits
+    (:func:`shrunk_means`); the labelled nodes are those of :func:`labelled_nodes`. Every other
+    node is left to the propagation loss. Values become labels by
 
-    * ``"minmax"`` (default): ``f(r̄) = (r̄ − min r̄) / (max r̄ − min r̄)`` over the labelled
-      nodes' mean rewards r̄, so the best rewarding node is 1 and the worst 0 (all labels are
-      ``[r̄ > 0]`` when every labelled node has the same r̄, i.e. ½ at r̄ = 0).
-    * ``"positive"``: ``f(r̄) = [r̄ > 0]``.
+    * ``"rank"`` (default): the value's rank among the labelled nodes scaled to [0, 1]
+      (average ranks for ties; ½ if one node is labelled), so the labels spread evenly over
+      [0, 1] whatever the scale or skew of the returns, and P(O = 1 | S) orders states as
+      their expected return-to-go does;
+    * ``"minmax"``: ``(v − min v) / (max v − min v)`` over the labelled nodes (all labels
+      ``[v > 0]`` when every labelled node has the same v, i.e. ½ at v = 0);
+    * ``"positive"``: ``[v > 0]``.
+
+    ``source="reward", mode="minmax", prior=0, min_visits=0`` are the labels of the first
+    releases (min-max of the rewarding nodes' mean rewards).
 
     Returns:
-      ``(labels, mask)``, both ``(n,)``: float labels in [0, 1] and a bool mask.
+      ``(labels, mask)``, both ``(n,)``: float labels in [0, 1] (0 where unlabelled) and a bool mask.
     """
     validation.check_choice("label mode", mode, LABEL_MODES)
-    r = mean_rewards(graph)
-    mask = graph.reward_events > 0
+    if not prior >= 0:
+        raise ValueError(f"the label prior must be >= 0 visits, got {prior!r}")
+    if not min_visits >= 0:
+        raise ValueError(f"min_visits must be >= 0, got {min_visits!r}")
+    v = shrunk_means(graph, source, prior)
+    mask = labelled_nodes(graph, source, min_visits)
     if mode == "positive":
-        labels = (r > 0).astype(r.dtype)
+        labels = (v > 0).astype(v.dtype)
+    elif mode == "rank":
+        count = jnp.sum(mask)
+        labels = jnp.where(count > 1, average_ranks(v, mask) / jnp.maximum(count - 1, 1), 0.5)
     else:
-        low = jnp.min(jnp.where(mask, r, jnp.inf))
-        high = jnp.max(jnp.where(mask, r, -jnp.inf))
+        low = jnp.min(jnp.where(mask, v, jnp.inf))
+        high = jnp.max(jnp.where(mask, v, -jnp.inf))
         spread = high - low
         ok = jnp.isfinite(spread) & (spread > 0)
-        scaled = (r - low) / jnp.where(ok, spread, 1.0)
-        labels = jnp.where(ok, scaled, (jnp.sign(r) + 1.0) / 2.0)
+        scaled = (v - low) / jnp.where(ok, spread, 1.0)
+        labels = jnp.where(ok, scaled, (jnp.sign(v) + 1.0) / 2.0)
     return jnp.where(mask, labels, 0.0), mask
 
 

@@ -3,8 +3,11 @@
 ``make_train(config)`` returns a pure ``train(key)``: the whole run, every iteration of
 
 1. a rollout of ``unroll_length`` steps in ``num_envs`` auto-resetting environments (``lax.scan``),
-   whose episodes restart from start states drawn afresh for each batch;
-2. the rollout's transitions added to the persistent graph G (Algorithm 1, line 4);
+   whose episodes restart from start states drawn afresh for each batch; the reward PPO
+   learns from is the (delayed) reward divided by a running std of the discounted return
+   (:mod:`dcnjax.reward_normalization`, for every method);
+2. the rollout's transitions, rewards and returns-to-go (``label_lambda``-returns) added to the
+   persistent graph G (Algorithm 1, line 4);
 3. PageRank warm-started from the last iteration, the operator of G, and every ``dcn_every``
    iterations ``dcn_steps`` Adam steps on the DCN loss (line 7); then Φ at every node;
 4. GAE for the environment (delayed) reward and for the shaped reward r + F, mixed as
@@ -17,7 +20,9 @@
 
 runs inside one ``lax.scan`` under one ``jax.jit``. ``jax.vmap(train)`` over keys trains several
 seeds in one program. Per-iteration metrics are returned and, if a ``progress`` callback is
-given, streamed to the host with ``jax.debug.callback`` without leaving the compiled loop.
+given, streamed to the host with ``jax.debug.callback`` without leaving the compiled loop;
+they include the diagnostics of :data:`dcnjax.diagnostics.NAMES`, which say
+whether the shaping is large and informative enough to change what PPO learns.
 Every iteration checks its inputs, losses, gradients, potentials and PageRank for NaN/inf in
 the program and skips (or stops on) a bad update: see :mod:`dcnjax.health`.
 Each stage runs under a ``jax.named_scope`` (:data:`STAGES`), so a profile of the compiled
@@ -54,7 +59,8 @@ from flax import struct
 from dcnjax import devices as devices_lib
 from dcnjax import envs as dcn_envs
 from dcnjax import graph as graph_lib
-from dcnjax import health
+from dcnjax import diagnostics, health
+from dcnjax import reward_normalization as reward_norm
 from dcnjax import shaping as shaping_lib
 from dcnjax.advantages import gae, mix_advantages, standardize
 from dcnjax.config import TrainConfig
@@ -63,17 +69,18 @@ Metrics = dict[str, jax.Array]
 ProgressFn = Callable[[dict[str, Any]], None]
 
 #: Per-iteration metrics of the update (zeros where a method has no such quantity, and in the
-#: warm-up iteration).
+#: warm-up iteration). ``return_std`` is the running std of the discounted return that the
+#: reward is divided by (1 without reward normalisation).
 LEARN_METRICS: tuple[str, ...] = (
     "shaping_mean", "shaping_std", "potential_mean", "potential_std",
-    "dcn_loss", "dcn_supervised", "dcn_propagation", "pagerank_iterations", "pagerank_residual",
+    "dcn_loss", "dcn_propagation", "pagerank_iterations", "pagerank_residual",
     "policy_loss", "value_loss", "entropy", "approx_kl",
-)
+) + diagnostics.NAMES
 #: Every per-iteration metric a run reports. ``nonfinite`` is the iteration's
 #: :mod:`dcnjax.health` bit mask (0 when healthy), ``skipped_updates`` the run's count so far.
 METRIC_NAMES: tuple[str, ...] = (
     "iteration", "env_steps", "true_return", "delayed_return", "episodes", "true_return_sum", "reward_mean",
-    "nonfinite", "skipped_updates",
+    "return_std", "nonfinite", "skipped_updates",
 ) + LEARN_METRICS
 
 
@@ -90,12 +97,12 @@ NETWORKS: tuple[str, ...] = ("policy", "value", "shaped_value")
 
 #: The ``jax.named_scope`` of each stage of an iteration, for :func:`dcnjax.profiling.profile`:
 #: the rollout (its own loop's bookkeeping and copies) and, inside it, the start states, policy
-#: sampling and physics; the graph sums, PageRank + the operator, the DCN's Adam steps, and Φ
+#: sampling and physics; the reward normaliser; the graph sums, PageRank + the operator, the DCN's Adam steps, and Φ
 #: and F (shaping); values and GAE; the PPO epochs; the observation statistics; and what lies
 #: between them, the iteration's own bookkeeping (``iteration``).
 STAGES: tuple[str, ...] = (
-    "rollout", "reset_states", "policy", "env_step", "graph_sums", "operator", "dcn_fit", "potentials",
-    "advantages", "ppo_update", "normalizer", "iteration",
+    "rollout", "reset_states", "policy", "env_step", "reward_normalizer", "graph_sums", "operator", "dcn_fit",
+    "potentials", "advantages", "ppo_update", "normalizer", "iteration",
 )
 
 
@@ -107,7 +114,9 @@ class ShapingState:
     params: Any
     opt_state: Any
     pagerank_pi: jax.Array  # last ξ, the next PageRank's warm start
-    node_phi: jax.Array  # Φ at every node
+    node_phi: jax.Array  # Φ at every node (the one that shapes: after potential_control)
+    graph_statistics: running_statistics.RunningStatisticsState  # what normalises the graph's states
+    phi_permutation: jax.Array  # potential_control="shuffled": node i shapes with Φ[perm[i]]
 
 
 @struct.dataclass
@@ -117,6 +126,7 @@ class TrainState:
     params: Any  # {"policy", "value", "shaped_value"}
     opt_state: Any
     normalizer: running_statistics.RunningStatisticsState
+    reward_normalizer: reward_norm.RewardNormalizerState | None
     shaping: ShapingState | None
     env_state: Any
     key: jax.Array
@@ -137,7 +147,7 @@ class Rollout:
     next_obs: jax.Array  # the true successor (terminal observation at episode ends)
     raw_action: jax.Array  # pre-tanh action, what the log-probability is of
     log_prob: jax.Array
-    reward: jax.Array  # the delayed reward the agent sees (true returns are tallied in the rollout)
+    reward: jax.Array  # the (delayed) reward the env pays, before normalisation (true returns are tallied in the rollout)
     terminated: jax.Array
     done: jax.Array  # terminated or truncated
 
@@ -245,6 +255,10 @@ def make_trainer(
     def normalized(normalizer, obs):
         return running_statistics.normalize(obs, normalizer) if config.normalize_observations else obs
 
+    def init_reward_normalizer() -> reward_norm.RewardNormalizerState:
+        state = reward_norm.init(config.num_envs)
+        return state.replace(discounted_return=split(state.discounted_return))
+
     # ---- initial state ------------------------------------------------------------------
     def init(key) -> TrainState:
         k_env, k_pol, k_val, k_sval, k_graph, k_dcn, key = jax.random.split(key, 7)
@@ -253,8 +267,10 @@ def make_trainer(
             "value": nets.value_network.init(k_val),
             "shaped_value": shaped_value_net.init(k_sval),
         }
+        normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.float32))
         shaping_state = None
         if use_shaping:
+            k_graph, k_perm = jax.random.split(k_graph)
             graph = graph_lib.create_graph(
                 config.graph_nodes, obs_size, key=k_graph, mode=config.graph_mode,
                 assignment=config.graph_assignment, decay=config.graph_decay,
@@ -267,12 +283,15 @@ def make_trainer(
                 opt_state=dcn_optimizer.init(dcn_params),
                 pagerank_pi=jnp.full((n,), 1.0 / n),
                 node_phi=jnp.zeros((n,)),
+                graph_statistics=normalizer,
+                phi_permutation=jax.random.permutation(k_perm, n).astype(jnp.int32),
             )
         zeros = jnp.zeros((config.num_envs,))
         ts = TrainState(
             params=params,
             opt_state=optimizer.init(params),
-            normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
+            normalizer=normalizer,
+            reward_normalizer=init_reward_normalizer() if config.normalize_rewards else None,
             shaping=shaping_state,
             env_state=split(train_env.reset(k_env)),
             key=key,
@@ -347,32 +366,60 @@ def make_trainer(
         )
         return state.replace(params=params, opt_state=opt_state), parts
 
-    def update_shaping(state: ShapingState, traj: Rollout, normalizer, iteration):
+    def graph_statistics(state: ShapingState, normalizer, iteration):
+        """The statistics that normalise the graph's states this iteration: the policy's, or a
+        copy of them frozen after ``graph_freeze_iteration`` (``graph_statistics="frozen"``)."""
+        if config.graph_statistics == "running":
+            return normalizer
+        follow = iteration <= config.graph_freeze_iteration
+        return jax.tree.map(lambda new, old: jnp.where(follow, new, old), normalizer, state.graph_statistics)
+
+    def controlled(state: ShapingState, node_phi):
+        """Φ as it shapes: the DCN's, or a negative control of it (``potential_control``)."""
+        if config.potential_control == "shuffled":
+            return node_phi[state.phi_permutation]
+        if config.potential_control == "constant":
+            return jnp.full_like(node_phi, jnp.mean(node_phi))
+        return node_phi
+
+    def update_shaping(state: ShapingState, traj: Rollout, reward, returns, normalizer, iteration):
+        """Graph, operator, DCN fit, Φ and F for one batch (``reward`` is the one PPO learns
+        from, ``returns`` its λ-returns, the labels' return-to-go)."""
+        statistics = graph_statistics(state, normalizer, iteration)
         with jax.named_scope("graph_sums"):
-            s, s_next = normalized(normalizer, traj.obs), normalized(normalizer, traj.next_obs)
-            graph = graph_lib.add_transitions(state.graph, s, s_next, traj.reward, traj.done)
-        state = state.replace(graph=graph)
+            s, s_next = normalized(statistics, traj.obs), normalized(statistics, traj.next_obs)
+            graph = graph_lib.add_transitions(state.graph, s, s_next, reward, traj.done, returns)
+        state = state.replace(graph=graph, graph_statistics=statistics)
         with jax.named_scope("operator"):
             operator, pr = shaping_lib.graph_operator(graph, sconfig, init=state.pagerank_pi)
-        idle = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: train_dcn(state, operator)[1]))
         with jax.named_scope("dcn_fit"):
+            # between fits (dcn_every > 1) the loss reported is the current network's on the new graph
             state, parts = jax.lax.cond(
                 (iteration - config.warmup_batches) % config.dcn_every == 0,
                 lambda st: train_dcn(st, operator),
-                lambda st: (st, idle),
+                lambda st: (st, shaping_lib.graph_loss(st.params, st.graph, operator, sconfig)),
                 state,
             )
         with jax.named_scope("potentials"):
-            node_phi = shaping_lib.node_potentials(state.params, graph, sconfig, operator=(operator, pr))
-            F = config.shaping_scale * shaping_lib.shape(
-                state.params, graph, s, s_next, gamma=config.gamma, terminated=traj.terminated > 0,
-                config=sconfig, node_phi=node_phi,
+            node_phi = controlled(state, shaping_lib.node_potentials(state.params, graph, sconfig, operator=(operator, pr)))
+            nodes, next_nodes = graph_lib.assign_nodes(graph, s), graph_lib.assign_nodes(graph, s_next)
+            F = config.shaping_scale * shaping_lib.shaping_reward(
+                node_phi[nodes], node_phi[next_nodes], config.gamma, traj.terminated > 0
             )
         state = state.replace(pagerank_pi=pr.pi, node_phi=node_phi)
+        labels, labelled = shaping_lib.labels_of(graph, sconfig)
+        n = config.graph_nodes
         stats = {
             "dcn_loss": parts.total, "dcn_supervised": parts.supervised, "dcn_propagation": parts.propagation,
             "pagerank_iterations": pr.iterations.astype(jnp.float32), "pagerank_residual": pr.residual,
             "potential_mean": jnp.mean(node_phi), "potential_std": jnp.std(node_phi),
+            "visited_node_fraction": jnp.mean(jnp.zeros((n,)).at[nodes.reshape(-1)].set(1.0)),
+            "labelled_node_fraction": jnp.mean(labelled.astype(jnp.float32)),
+            "label_entropy": diagnostics.mean_label_entropy(labels, labelled),
+            "potential_return_spearman": diagnostics.spearman(
+                node_phi, graph_lib.mean_returns(graph),
+                graph_lib.labelled_nodes(graph, "return", sconfig.label_min_visits),
+            ),
         }
         converged = pr.residual <= sconfig.tol if sconfig.operator == "dcn" and sconfig.solver == "power" else True
         ok = {
@@ -422,20 +469,28 @@ def make_trainer(
         return ts.replace(params=params, opt_state=opt_state), jax.tree.map(jnp.mean, info)
 
     # ---- one iteration ------------------------------------------------------------------
-    def learn(ts: TrainState, traj: Rollout, index, k_ppo):
-        """Steps 2–6 on one batch; returns the new state and the iteration's statistics."""
+    def learn(ts: TrainState, traj: Rollout, reward, index, k_ppo):
+        """Steps 2–6 on one batch (``reward``: the one PPO learns from); returns the new state
+        and the iteration's statistics."""
         # Values, the graph's inputs and the PPO update all use the normaliser that acted in the
         # rollout, so the importance ratio starts at exactly 1; the statistics absorb the batch after.
         normalizer = ts.normalizer
         ok = input_health(traj)
-        reward = traj.reward * config.reward_scale
+        reward = reward * config.reward_scale
         with jax.named_scope("advantages"):
             v, v_shaped = values(ts.params, normalizer, traj.obs)
             v_next, v_shaped_next = values(ts.params, normalizer, traj.next_obs)
             advantages, targets = gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, config.gae_lambda)
         stats = {name: jnp.zeros(()) for name in LEARN_METRICS}
         if use_shaping:
-            shaping_state, F, shaping_stats, shaping_ok = update_shaping(ts.shaping, traj, normalizer, index)
+            # the labels' return-to-go: the label_lambda-return (1: the discounted return within
+            # the rollout window, bootstrapped from the critic where the window ends)
+            returns_to_go = targets if config.label_lambda == config.gae_lambda else gae(
+                reward, v, v_next, traj.terminated, traj.done, config.gamma, config.label_lambda
+            )[1]
+            shaping_state, F, shaping_stats, shaping_ok = update_shaping(
+                ts.shaping, traj, reward, returns_to_go, normalizer, index
+            )
             ok.update(shaping_ok)
             # A bad shaping update is discarded whole (graph, DCN, ξ, Φ) and shapes nothing.
             keep = health.all_ok(ok, ("observation", "reward", *shaping_ok))
@@ -447,6 +502,13 @@ def make_trainer(
                     reward + F, v_shaped, v_shaped_next, traj.terminated, traj.done, config.gamma, config.gae_lambda
                 )
                 advantage = mix_advantages(advantages, shaped_adv, config.delta)
+                stats.update(
+                    shaping_to_reward_std=diagnostics.std_ratio(F, reward),
+                    shaping_advantage_share=diagnostics.shaping_advantage_share(
+                        F, traj.terminated, traj.done, shaped_adv, config.gamma, config.gae_lambda
+                    ),
+                    advantage_correlation=diagnostics.pearson(advantages, shaped_adv),
+                )
         else:
             shaped_targets = targets
             with jax.named_scope("advantages"):
@@ -468,7 +530,7 @@ def make_trainer(
         stats.update(ppo_info)
         return ts, stats, health.mask(ok)
 
-    def warm_up(ts: TrainState, traj: Rollout, index, k_ppo):
+    def warm_up(ts: TrainState, traj: Rollout, reward, index, k_ppo):
         """The first batch only primes the observation statistics (no update trains on raw
         observations); it counts towards the budget."""
         return ts, {name: jnp.zeros(()) for name in LEARN_METRICS}, health.mask(input_health(traj))
@@ -483,8 +545,19 @@ def make_trainer(
         ts = ts.replace(key=key)
         with jax.named_scope("rollout"):
             ts, traj, episodes, return_sum = rollout(ts, k_roll)
+        reward, return_std = traj.reward, jnp.ones(())
+        if config.normalize_rewards:
+            with jax.named_scope("reward_normalizer"):
+                # statistics updated with the batch before it is normalised (Gymnasium's order);
+                # a non-finite reward leaves them as they were (the update is skipped anyway)
+                updated = reward_norm.update(ts.reward_normalizer, traj.reward, traj.done, config.gamma)
+                ts = ts.replace(reward_normalizer=health.select(
+                    health.all_finite(traj.reward), updated, ts.reward_normalizer
+                ))
+                reward = reward_norm.normalize(ts.reward_normalizer, traj.reward, config.reward_clip)
+                return_std = ts.reward_normalizer.statistics.std
         # `index` comes from the scan, not from the (vmapped) state: the cond stays a branch.
-        ts, stats, code = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, index, k_ppo)
+        ts, stats, code = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, reward, index, k_ppo)
         if config.normalize_observations:
             obs_ok = (code & health.BITS["observation"]) == 0
             with jax.named_scope("normalizer"):
@@ -505,6 +578,7 @@ def make_trainer(
             episodes=episodes,
             true_return_sum=return_sum,
             reward_mean=jnp.mean(traj.reward),
+            return_std=return_std,
             nonfinite=code.astype(jnp.float32),
             skipped_updates=ts.skipped_updates.astype(jnp.float32),
         )

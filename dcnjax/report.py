@@ -17,7 +17,7 @@ from typing import Iterable
 
 import numpy as np
 
-from dcnjax import stats
+from dcnjax import diagnostics, stats
 
 #: Display names of the methods, in table order.
 METHOD_NAMES: dict[str, str] = {"none": "PPO", "gcn": "φ_GCN", "dcn": "φ_DCN"}
@@ -135,6 +135,18 @@ def read_records(path: Path) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
+def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
+    """Mean true return of the training episodes that ended in the last 10% of iterations
+    (or, if none did, in the last iteration in which any did); NaN if no episode ever ended."""
+    k = max(1, len(episodes) // 10)
+    if episodes[-k:].sum() == 0:
+        ended = np.flatnonzero(episodes)
+        if ended.size == 0:
+            return float("nan")
+        k = len(episodes) - ended[-1]
+    return float(return_sums[-k:].sum() / episodes[-k:].sum())
+
+
 def _grouped(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
     groups = defaultdict(list)
     for r in records:
@@ -172,6 +184,44 @@ def results_table(records: list[dict]) -> str:
             budget.add(runs[0]["env_steps"][-1])
         row += ["/".join(map(str, sorted(seeds))), "/".join(f"{int(b):,}" for b in sorted(budget))]
         lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+DIAGNOSTICS_NOTE = (
+    "Each diagnostic's mean over the last 10% of a run's iterations (NaN ones skipped), then the "
+    "mean over seeds [min, max]. `dcn_supervised` is the DCN's cross-entropy on its labels: ln 2 = "
+    "0.693 for predicting ½ everywhere, `label_entropy` its floor."
+)
+
+
+def final_diagnostics(metrics: dict[str, np.ndarray]) -> dict[str, float]:
+    """One run's shaping diagnostics at the end: each one's mean over the last 10% of
+    iterations (at least one), NaN entries skipped (NaN if all are)."""
+    out = {}
+    for name in diagnostics.NAMES:
+        values = np.asarray(metrics[name], np.float64)
+        tail = values[len(values) - max(1, len(values) // 10):]
+        out[name] = float(np.nanmean(tail)) if np.isfinite(tail).any() else float("nan")
+    return out
+
+
+def diagnostics_table(records: list[dict], row: tuple[str, ...] = ("env", "method")) -> str:
+    """Markdown: one row per distinct value of the record fields ``row`` (e.g. environment and
+    method), the diagnostics of :func:`final_diagnostics` as mean over seeds [min, max]. Plain
+    PPO's runs (no shaping to diagnose) are left out."""
+    groups = defaultdict(list)
+    for r in records:
+        if r["method"] != "none":
+            groups[tuple(r[k] for k in row)].append(r)
+    header = list(row) + list(diagnostics.NAMES)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for key, runs in groups.items():
+        cells = [METHOD_NAMES.get(v, v) if k == "method" else str(v) for k, v in zip(row, key)]
+        for name in diagnostics.NAMES:
+            values = np.array([r["diagnostics"][name] for r in runs], np.float64)
+            values = values[np.isfinite(values)]
+            cells.append(f"{values.mean():.3f} [{values.min():.3f}, {values.max():.3f}]" if values.size else "–")
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

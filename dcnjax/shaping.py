@@ -25,6 +25,7 @@ import optax
 from dcnjax import validation
 from dcnjax.graph import (
     LABEL_MODES,
+    LABEL_SOURCES,
     TransitionGraph,
     adjacency,
     assign_nodes,
@@ -63,7 +64,12 @@ class ShapingConfig:
         Φ = α·β with α = ξ / max ξ the forward visitation and β the network output).
       eta: weight η of the propagation loss (Table 1's λ: 10).
       hidden, classes: network widths (64 and 2).
-      label_mode: how rewards become labels, see :func:`~dcnjax.graph.node_labels`.
+      label_source: label each node by its mean return-to-go (``"return"``) or mean reward
+        (``"reward"``); see :func:`~dcnjax.graph.node_labels`.
+      label_mode: how those values become labels in [0, 1] (``"rank"``, ``"minmax"``,
+        ``"positive"``).
+      label_prior: visits' worth of shrinkage of each node's value towards the overall mean.
+      label_min_visits: visits a node needs to be labelled.
     """
 
     operator: Literal["dcn", "gcn"] = "dcn"
@@ -78,7 +84,10 @@ class ShapingConfig:
     eta: float = 10.0
     hidden: int = 64
     classes: int = 2
-    label_mode: Literal["minmax", "positive"] = "minmax"
+    label_source: Literal["return", "reward"] = "return"
+    label_mode: Literal["rank", "minmax", "positive"] = "rank"
+    label_prior: float = 10.0
+    label_min_visits: float = 10.0
 
     def __post_init__(self):
         validation.check_choice("operator", self.operator, OPERATORS)
@@ -86,7 +95,12 @@ class ShapingConfig:
         validation.check_choice("variant", self.variant, DIGRAPH_VARIANTS)
         validation.check_choice("solver", self.solver, PAGERANK_SOLVERS)
         validation.check_choice("potential", self.potential, POTENTIALS)
+        validation.check_choice("label_source", self.label_source, LABEL_SOURCES)
         validation.check_choice("label_mode", self.label_mode, LABEL_MODES)
+        for name in ("label_prior", "label_min_visits"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value >= 0 and value < float("inf")):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         validation.check_positive_int("max_iters", self.max_iters)
         validation.check_positive_int("check_every", self.check_every)
         validation.check_positive_int("hidden", self.hidden)
@@ -144,12 +158,21 @@ def node_logits(params, graph: TransitionGraph, operator: jax.Array, config: Sha
     return config.model.apply(params, operator, node_features(graph))
 
 
+def labels_of(graph: TransitionGraph, config: ShapingConfig = DEFAULT_CONFIG) -> tuple[jax.Array, jax.Array]:
+    """The configured labels P(O | S) of ``graph``'s nodes and their mask
+    (:func:`~dcnjax.graph.node_labels`)."""
+    return node_labels(
+        graph, config.label_mode, source=config.label_source, prior=config.label_prior,
+        min_visits=config.label_min_visits,
+    )
+
+
 def graph_loss(
     params, graph: TransitionGraph, operator: jax.Array, config: ShapingConfig = DEFAULT_CONFIG
 ) -> DCNLoss:
     """Eqs. 14–16 on ``graph``: labels from :func:`~dcnjax.graph.node_labels`, Ã from
     :func:`~dcnjax.graph.propagation_weights`, η from the config. Differentiable in ``params``."""
-    labels, mask = node_labels(graph, config.label_mode)
+    labels, mask = labels_of(graph, config)
     weights = propagation_weights(graph, binary=config.binary_edges)
     return dcn_loss(node_logits(params, graph, operator, config), labels, mask, weights, config.eta)
 

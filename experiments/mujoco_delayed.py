@@ -96,6 +96,10 @@ def run_config(args: Args, env: str, method: str) -> config_lib.TrainConfig:
     return config_lib.preset(args.preset, **overrides)
 
 
+#: Shaping diagnostics shown in the progress bar (the last iteration's, of one seed), by label.
+PROGRESS_DIAGNOSTICS = {"shaping_to_reward_std": "F/r", "shaping_advantage_share": "F_in_A"}
+
+
 class Progress:
     """Host side of the compiled loop's per-iteration callback: a tqdm bar over all seeds."""
 
@@ -106,6 +110,7 @@ class Progress:
         self.start = None
         self.steps = 0.0
         self.returns: dict[int, float] = {}
+        self.shaping: dict[str, float] = {}
         self.wall_time: dict[int, float] = {}  # seconds from the run's start to each iteration's end
 
     def open(self, done: int = 0):
@@ -120,12 +125,14 @@ class Progress:
         iteration, ret = int(metrics["iteration"]), float(metrics["true_return"])
         if np.isfinite(ret):
             self.returns[iteration] = ret
+        self.shaping = {name: float(metrics[name]) for name in PROGRESS_DIAGNOSTICS}
         elapsed = time.perf_counter() - self.start
         self.wall_time[iteration] = max(self.wall_time.get(iteration, 0.0), elapsed)
         self.bar.update(1)
         if self.bar.n % 10 == 0:
             last = self.returns.get(max(self.returns), float("nan")) if self.returns else float("nan")
-            self.bar.set_postfix(steps_per_s=f"{self.steps / max(elapsed, 1e-9):,.0f}", ret=f"{last:.1f}")
+            self.bar.set_postfix(steps_per_s=f"{self.steps / max(elapsed, 1e-9):,.0f}", ret=f"{last:.1f}",
+                                 **{label: f"{self.shaping[name]:.2f}" for name, label in PROGRESS_DIAGNOSTICS.items()})
 
     def close(self):
         self.bar.close()
@@ -147,18 +154,6 @@ def run_seeds(cfg: config_lib.TrainConfig, run: runs.ResumableRun, programs: dic
                      "resumed_at_iteration": previous or None,
                      "steps_per_s": len(run.seeds) * cfg.num_iterations * cfg.batch_size / run.run_s,
                      "program_bytes": max(p.memory_bytes for p in programs.values())}
-
-
-def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
-    """Mean true return of the training episodes that ended in the last 10% of iterations
-    (or, if none did, in the last iteration in which any did); NaN if no episode ever ended."""
-    k = max(1, len(episodes) // 10)
-    if episodes[-k:].sum() == 0:
-        ended = np.flatnonzero(episodes)
-        if ended.size == 0:
-            return float("nan")
-        k = len(episodes) - ended[-1]
-    return float(return_sums[-k:].sum() / episodes[-k:].sum())
 
 
 def fail(message: str) -> SystemExit:
@@ -247,7 +242,8 @@ def main(args: Args) -> Path:
                 per_seed = {k: v[i] for k, v in metrics.items()}
                 batch.append({
                     "env": env, "method": method, "seed": seed, "budget": cfg.total_steps,
-                    "final_return": final_return(per_seed["true_return_sum"], per_seed["episodes"]),
+                    "final_return": report.final_return(per_seed["true_return_sum"], per_seed["episodes"]),
+                    "diagnostics": report.final_diagnostics(per_seed),
                     "true_returns": per_seed["true_return"], "delayed_returns": per_seed["delayed_return"],
                     "env_steps": per_seed["env_steps"],
                     "metrics": {k: v for k, v in per_seed.items() if k not in ("true_return", "delayed_return", "env_steps")},
@@ -260,16 +256,18 @@ def main(args: Args) -> Path:
     finally:
         for run in resumable.values():
             run.close()
-    table = report.results_table(records)
+    table, diagnostics = report.results_table(records), report.diagnostics_table(records)
     report.write_atomic(
         out / "table.md",
         f"# Delayed-reward MuJoCo (delay {args.delay}), final true return\n\n"
         f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
         f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nCells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
-        + table,
+        + table
+        + f"\n## Shaping diagnostics\n\n{report.DIAGNOSTICS_NOTE}\n\n" + diagnostics,
     )
     report.plot_curves(records, out / "curves.png")
     print(table)
+    print(diagnostics)
     return out
 
 

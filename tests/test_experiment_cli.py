@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from dcnjax import diagnostics
 from dcnjax.config import preset
 
 BATCHES = 8
@@ -45,7 +46,14 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
     for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", f"{BUDGET:,}"):
         assert word in table
     assert table.count("[") >= 6  # a CI for each cell
-    assert proc.stdout.count("| hopper |") == 1  # the table is printed
+    # The shaping diagnostics: in every record, and a table of them (shaping methods only).
+    for r in records:
+        assert set(r["diagnostics"]) == set(diagnostics.NAMES)
+        assert set(diagnostics.NAMES) <= set(r["metrics"])
+    diagnostic_rows = [line for line in table.splitlines() if line.startswith("| hopper | φ_")]
+    assert len(diagnostic_rows) == 2 and "| hopper | PPO |" not in table
+    assert "shaping_to_reward_std" in table and "potential_return_spearman" in table
+    assert proc.stdout.count("| hopper |") == 1 and proc.stdout.count("| hopper | φ_") == 2  # both tables printed
     png = (out / "curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 

@@ -3,6 +3,7 @@
 import jax
 import numpy as np
 import pytest
+from scipy import stats as scipy_stats
 
 import dcnjax
 
@@ -129,7 +130,7 @@ def test_trajectory_mode_links_time_steps_and_cuts_at_done():
     np.testing.assert_array_equal(g.counts, expected)
     # A state of the window is read at its own node.
     np.testing.assert_array_equal(dcnjax.assign_nodes(g, obs), np.arange(T * E).reshape(T, E))
-    labels, mask = dcnjax.node_labels(g)
+    labels, mask = dcnjax.node_labels(g, "minmax", source="reward", prior=0, min_visits=0)
     assert np.flatnonzero(mask).tolist() == [slot(3, 1)]
     # The ring buffer wraps: a second window overwrites the oldest slots and their edges.
     g = dcnjax.add_transitions(g, obs[:2] + 100, obs[:2], np.zeros((2, E), np.float32), np.zeros((2, E), bool))
@@ -148,22 +149,65 @@ def test_trajectory_batch_larger_than_capacity_is_refused():
         dcnjax.add_transitions(g, np.zeros((3, 2, 2)), np.zeros((3, 2, 2)), np.zeros((3, 2)), np.zeros((3, 2), bool))
 
 
+REWARD_LABELS = dict(source="reward", prior=0, min_visits=0)  # the first releases' labels
+
+
 def test_minmax_labels_on_rewarding_nodes():
     centroids = np.eye(4, dtype=np.float32)
     g = dcnjax.create_graph(4, 4, assignment="centroids", centroids=centroids)
     s = centroids[[0, 0, 1, 2, 2]]
     r = np.array([1.0, 0.0, 0.0, 3.0, 3.0], np.float32)  # node 0: mean 0.5; node 2: mean 3; node 1: none
     g = dcnjax.add_transitions(g, s, centroids[[1, 1, 2, 3, 3]], r, np.zeros(5, bool))
-    labels, mask = dcnjax.node_labels(g)
+    labels, mask = dcnjax.node_labels(g, "minmax", **REWARD_LABELS)
     np.testing.assert_array_equal(mask, [True, False, True, False])
     np.testing.assert_allclose(labels, [0.0, 0.0, 1.0, 0.0])
-    labels, _ = dcnjax.node_labels(g, "positive")
+    labels, _ = dcnjax.node_labels(g, "positive", **REWARD_LABELS)
     np.testing.assert_allclose(labels, [1.0, 0.0, 1.0, 0.0])
     # One rewarding value only: its sign decides.
     g1 = dcnjax.add_transitions(dcnjax.create_graph(4, 4, assignment="centroids", centroids=centroids),
                                 s[:1], s[:1], np.array([-2.0], np.float32), np.zeros(1, bool))
-    labels, mask = dcnjax.node_labels(g1)
+    labels, mask = dcnjax.node_labels(g1, "minmax", **REWARD_LABELS)
     assert mask.tolist() == [True, False, False, False] and float(labels[0]) == 0.0
+
+
+def test_return_labels_rank_shrunk_means_of_the_nodes_visited_often_enough():
+    """The default labels against a numpy re-derivation: per-node mean return-to-go, shrunk
+    towards the overall mean by `prior` visits, ranked among the nodes with `min_visits`."""
+    n, d = 8, 8
+    centroids = np.eye(n, dtype=np.float32)
+    rng = np.random.default_rng(0)
+    nodes = rng.choice(n, size=300, p=[0.3, 0.2, 0.15, 0.1, 0.1, 0.08, 0.05, 0.02])
+    returns = (nodes + rng.normal(0, 2.0, 300)).astype(np.float32)  # higher node, higher return
+    g = dcnjax.create_graph(n, d, assignment="centroids", centroids=centroids)
+    g = dcnjax.add_transitions(g, centroids[nodes], centroids[nodes], np.zeros(300, np.float32),
+                               np.zeros(300, bool), returns)
+    visits = np.bincount(nodes, minlength=n).astype(np.float64)
+    sums = np.bincount(nodes, weights=returns, minlength=n)
+    prior, min_visits = 10.0, 20.0
+    shrunk = (sums + prior * sums.sum() / visits.sum()) / (visits + prior)
+    np.testing.assert_allclose(dcnjax.graph.shrunk_means(g, "return", prior), shrunk, rtol=1e-5)
+    np.testing.assert_allclose(dcnjax.mean_returns(g), sums / np.maximum(visits, 1), rtol=1e-5)
+    labels, mask = dcnjax.node_labels(g, "rank", prior=prior, min_visits=min_visits)
+    expected_mask = visits >= min_visits
+    np.testing.assert_array_equal(mask, expected_mask)
+    ranks = scipy_stats.rankdata(shrunk[expected_mask]) - 1
+    np.testing.assert_allclose(np.asarray(labels)[expected_mask], ranks / (expected_mask.sum() - 1), atol=1e-6)
+    assert np.all(np.asarray(labels)[~expected_mask] == 0)
+    # Shrinkage: two wild returns at a rarely seen node (8 visits against a prior of 10) move
+    # its plain mean far more than its shrunk one.
+    g2 = dcnjax.add_transitions(g, centroids[[7, 7]], centroids[[7, 7]], np.zeros(2, np.float32),
+                                np.zeros(2, bool), np.array([500.0, 500.0], np.float32))
+    raw = np.asarray(dcnjax.mean_returns(g2))
+    kept = np.asarray(dcnjax.graph.shrunk_means(g2, "return", prior))
+    assert raw[7] == raw.max() and kept[7] < 0.6 * raw[7]
+    # One labelled node gets ½; minmax maps the shrunk means linearly.
+    one, one_mask = dcnjax.node_labels(g, "rank", prior=prior, min_visits=float(visits.max()))
+    assert int(one_mask.sum()) == 1 and float(one[one_mask][0]) == 0.5
+    mm, _ = dcnjax.node_labels(g, "minmax", prior=prior, min_visits=min_visits)
+    s = shrunk[expected_mask]
+    np.testing.assert_allclose(np.asarray(mm)[expected_mask], (s - s.min()) / (s.max() - s.min()), atol=1e-5)
+    with pytest.raises(ValueError, match="label source"):
+        dcnjax.node_labels(g, source="value")
 
 
 def test_propagation_weights_sum_to_one():

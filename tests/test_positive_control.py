@@ -1,0 +1,74 @@
+"""A positive control of the whole shaping pathway, and its negative control.
+
+On the delayed-reward corridor (:class:`dcnjax.envs.Corridor`: the reward is the position,
+paid every 20 steps, so the payouts do not say which actions moved the point), a potential
+that grows with the position gives every forward step its credit at once. A short run of the
+trainer must show φ_DCN learning faster than plain PPO with the same seeds — graph, return
+labels, PageRank operator, DCN fit, Φ, F and the advantage mix all have to work for that —
+and the same run with Φ permuted across the nodes (same values, no information) must not.
+
+Settings: one critic (``shaped_critic=False``, so A_Φ = A + GAE(F; 0) carries the potential
+into the advantage; a second critic trained on the shaped return learns V − Φ and cancels most
+of it, as PBRS theory says it would with an exact critic), δ = 0.5, and centroid nodes, which cut
+the one-dimensional state into a chain of intervals. Measured on this machine with 8 seeds
+(mean true return over the run): PPO 216, φ_DCN 259 (higher on every seed), shuffled Φ 215.
+"""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from dcnjax import ppo
+from dcnjax.config import TrainConfig
+
+CONTROL = TrainConfig(
+    env="corridor", episode_length=400, delay=20, num_envs=16, unroll_length=32, num_minibatches=4,
+    update_epochs=4, total_steps=16 * 32 * 80, graph_nodes=64, graph_assignment="centroids",
+    policy_hidden=(32, 32), value_hidden=(32, 32), delta=0.5, shaped_critic=False,
+)
+SEEDS = list(range(8))  # development seeds
+
+
+def train(**changes):
+    cfg = dataclasses.replace(CONTROL, **changes)
+    _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(ppo.seed_keys(SEEDS))
+    return {k: np.asarray(v) for k, v in metrics.items()}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {
+        "ppo": train(shaping="none"),
+        "dcn": train(shaping="dcn"),
+        "shuffled": train(shaping="dcn", potential_control="shuffled"),
+    }
+
+
+def area(metrics):
+    """Mean true return over the run, per seed: the area under the learning curve."""
+    return np.nanmean(metrics["true_return"], axis=1)
+
+
+def test_dcn_shaping_learns_faster_than_ppo_and_a_shuffled_potential_does_not(runs):
+    ppo_area, dcn_area, shuffled_area = (area(runs[k]) for k in ("ppo", "dcn", "shuffled"))
+    gain, control = dcn_area - ppo_area, shuffled_area - ppo_area
+    # Paired by seed (the same initialisation and environment randomness).
+    assert (gain > 0).sum() >= 7, gain
+    assert gain.mean() > 0.08 * ppo_area.mean(), (gain, ppo_area)
+    # The negative control: the same shaping values without their information do not help.
+    assert control.mean() < 0.25 * gain.mean(), (control, gain)
+    assert (dcn_area > shuffled_area).sum() >= 7, (dcn_area, shuffled_area)
+
+
+def test_the_diagnostics_tell_the_informative_potential_from_the_shuffled_one(runs):
+    late = slice(CONTROL.num_iterations // 2, None)
+    informative = np.nanmean(runs["dcn"]["potential_return_spearman"][:, late])
+    shuffled = np.nanmean(runs["shuffled"]["potential_return_spearman"][:, late])
+    assert informative > 0.7 and abs(shuffled) < 0.3, (informative, shuffled)
+    # The potential shapes: F is not negligible against the reward, nor A_Φ against A.
+    assert np.nanmean(runs["dcn"]["shaping_to_reward_std"][:, late]) > 0.03
+    assert np.nanmean(runs["dcn"]["shaping_advantage_share"][:, late]) > 0.1
+    # Plain PPO has no shaping to measure.
+    assert np.all(runs["ppo"]["shaping_advantage_share"] == 0)

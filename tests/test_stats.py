@@ -1,0 +1,51 @@
+"""Across-seed statistics: the IQM against its definition, bootstrap intervals by coverage."""
+
+import numpy as np
+import pytest
+
+from dcnjax import stats
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=12)
+    middle = np.sort(x)[3:9]
+    assert stats.iqm(x) == pytest.approx(middle.mean())
+    # robust to one wild seed, unlike the mean
+    y = x.copy()
+    y[0] = 1e6
+    assert abs(stats.iqm(y) - stats.iqm(x)) < 1.0 and np.mean(y) > 1e4
+    # along an axis (curves: seeds × iterations)
+    curves = rng.normal(size=(8, 5))
+    np.testing.assert_allclose(stats.iqm(curves, axis=0), np.sort(curves, axis=0)[2:6].mean(axis=0))
+
+
+@pytest.mark.parametrize("statistic, true_value", [("mean", 1.5), ("iqm", 1.5)])
+def test_bootstrap_intervals_cover_the_truth_about_95_percent_of_the_time(statistic, true_value):
+    """Percentile-bootstrap 95% intervals over 20 normal samples: their coverage over 300 draws
+    must be close to nominal (the percentile bootstrap undercovers a little at small n)."""
+    rng = np.random.default_rng(1)
+    covered = 0
+    trials = 300
+    for i in range(trials):
+        est = stats.bootstrap(rng.normal(true_value, 2.0, size=20), statistic, resamples=500, seed=i)
+        assert est.low <= est.value <= est.high
+        covered += est.low <= true_value <= est.high
+    assert 0.85 <= covered / trials <= 0.99, covered / trials
+
+
+def test_bootstrap_edge_cases_and_reproducibility():
+    one = stats.bootstrap(np.array([3.0]))
+    assert one == (3.0, 3.0, 3.0)
+    same = stats.bootstrap(np.full(5, 2.0), "iqm")
+    assert same == (2.0, 2.0, 2.0)
+    x = np.random.default_rng(2).normal(size=10)
+    assert stats.bootstrap(x, seed=7) == stats.bootstrap(x, seed=7)
+    wide, narrow = stats.bootstrap(x[:5]), stats.bootstrap(np.tile(x, 10))
+    assert narrow.high - narrow.low < wide.high - wide.low
+    curve = stats.bootstrap(np.random.default_rng(3).normal(size=(6, 4)))
+    assert np.shape(curve.value) == np.shape(curve.low) == (4,)
+    with pytest.raises(ValueError, match="statistic must be"):
+        stats.bootstrap(x, "median")
+    with pytest.raises(ValueError, match="at least one sample"):
+        stats.bootstrap(np.zeros((0,)))
