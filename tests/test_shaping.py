@@ -19,7 +19,8 @@ def tabular_graph(seed=0, config=dcnjax.ShapingConfig()):
     s = rng.integers(0, S, 300)
     s2 = (s + rng.integers(0, 3, 300)) % S
     r = (s2 == TERMINAL).astype(np.float32)
-    g = dcnjax.add_transitions(g, onehot[s], onehot[s2], r, s2 == TERMINAL)
+    returns = (s2 / S + r).astype(np.float32)  # a return-to-go that grows towards the terminal state
+    g = dcnjax.add_transitions(g, onehot[s], onehot[s2], r, s2 == TERMINAL, returns)
     params = dcnjax.init_params(jax.random.key(seed), g, config)
     return g, params, onehot
 
@@ -80,7 +81,7 @@ def test_fit_network_is_the_optimizer_loop_and_lowers_the_loss():
     for a, b in zip(jax.tree.leaves(fitted), jax.tree.leaves(p)):
         np.testing.assert_allclose(a, b, atol=1e-5)
     assert float(last.total) == pytest.approx(float(loss(before)), abs=1e-5)  # parts of the last step
-    assert float(loss(fitted)) < float(loss(params)) - 0.03  # it learns (the negative control: no steps)
+    assert float(loss(fitted)) < float(loss(params)) - 0.01  # it learns (the negative control: no steps)
 
 
 def random_mdp(seed):

@@ -141,6 +141,11 @@ def test_presets():
         preset("gpu")
 
 
+#: Correlations and ratios that are NaN when one side is constant: on the 16-node graph of the
+#: `fast` env, fewer than two nodes may be visited often enough to rank.
+UNDEFINED_ON_TINY_GRAPHS = ("potential_return_spearman", "advantage_correlation", "shaping_to_reward_std")
+
+
 @pytest.mark.parametrize("options", [
     dict(graph_mode="trajectory", graph_nodes=8 * 16, potential="alpha_beta", label_mode="positive"),
     dict(operator_variant="teleport", binary_edges=True, graph_assignment="centroids", graph_nodes=12,
@@ -150,7 +155,11 @@ def test_graph_and_operator_options_run_end_to_end(options):
     cfg = dataclasses.replace(FAST, **options)
     state, m = jax.jit(ppo.make_train(cfg))(jax.random.PRNGKey(0))
     for name in ppo.METRIC_NAMES:
-        if name not in ("true_return", "delayed_return"):  # NaN until an episode ends
+        if name in ("true_return", "delayed_return"):  # NaN until an episode ends
+            continue
+        if name in UNDEFINED_ON_TINY_GRAPHS:  # NaN where undefined, never inf
+            assert not np.any(np.isinf(m[name])), name
+        else:
             assert np.all(np.isfinite(m[name])), name
     iterations = m["pagerank_iterations"][cfg.warmup_batches:]
     if cfg.pagerank_solver == "power":
