@@ -266,3 +266,46 @@ def plot_curves(records: list[dict], path: Path) -> None:
     fig.savefig(buffer, format="png", dpi=120)
     plt.close(fig)
     write_atomic(path, buffer.getvalue())
+
+
+#: The diagnostics :func:`plot_diagnostics` draws, with their goals (a dashed line).
+PLOTTED_DIAGNOSTICS: dict[str, float] = {
+    "shaping_to_reward_std": 0.1, "shaping_advantage_share": 0.1, "potential_return_spearman": 0.3,
+}
+
+
+def plot_diagnostics(records: list[dict], path: Path) -> None:
+    """The shaping diagnostics per iteration: one column per environment, one row per
+    :data:`PLOTTED_DIAGNOSTICS` entry, the mean over seeds per shaping method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _grouped(records)
+    envs = list(dict.fromkeys(r["env"] for r in records))
+    rows = len(PLOTTED_DIAGNOSTICS)
+    fig, axes = plt.subplots(rows, len(envs), figsize=(3.6 * len(envs), 2.6 * rows), squeeze=False)
+    for col, env in enumerate(envs):
+        for row, (name, goal) in enumerate(PLOTTED_DIAGNOSTICS.items()):
+            ax = axes[row, col]
+            for m in METHOD_NAMES:
+                runs = groups.get((env, m))
+                if not runs or m == "none":
+                    continue
+                x = np.asarray(runs[0]["env_steps"], np.float64)
+                y = np.nanmean(np.array([r["metrics"][name] for r in runs], np.float64), axis=0)
+                ax.plot(x[1:], y[1:], label=METHOD_NAMES[m])  # the first iteration is the warm-up
+            ax.axhline(goal, color="gray", linestyle="--", linewidth=0.8)
+            ax.set_title(f"{env}: {name}", fontsize=9)
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+            ax.grid(alpha=0.3)
+            if row == rows - 1:
+                ax.set_xlabel("environment steps")
+            if col == 0 and row == 0:
+                ax.legend(fontsize=8)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(path, buffer.getvalue())

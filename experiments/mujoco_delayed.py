@@ -5,8 +5,9 @@
 
 For every environment and method, the seeds train in one compiled program (``jax.vmap`` over
 keys). Writes to ``--out``: ``results.jsonl`` (one record per run), ``table.md`` (mean and IQM of
-the final true return with 95% bootstrap CIs) and ``curves.png`` (true return vs env steps),
-and prints the table. Seeds ``--seed-start`` … are evaluation seeds: tune on others.
+the final true return with 95% bootstrap CIs, then the shaping diagnostics), ``curves.png``
+(true return vs env steps) and ``diagnostics.png`` (the shaping diagnostics per iteration), and
+prints both tables. Seeds ``--seed-start`` … are evaluation seeds: tune on others.
 
 Long runs are safe to interrupt: every ``--checkpoint-every`` iterations the full training
 state is checkpointed (orbax, atomically) under ``--out``/checkpoints, and ``--resume``
@@ -266,6 +267,8 @@ def main(args: Args) -> Path:
         + f"\n## Shaping diagnostics\n\n{report.DIAGNOSTICS_NOTE}\n\n" + diagnostics,
     )
     report.plot_curves(records, out / "curves.png")
+    if any(r["method"] != "none" for r in records):
+        report.plot_diagnostics(records, out / "diagnostics.png")
     print(table)
     print(diagnostics)
     return out
