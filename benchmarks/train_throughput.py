@@ -53,7 +53,7 @@ class Args:
     """Also run dcn data-parallel on this many devices with devices × num_envs envs (weak
     scaling), for the scaling efficiency steps/s(N devices) / (N × steps/s(1 device))."""
     overrides: tuple[str, ...] = ()
-    """Other TrainConfig fields as KEY=VALUE for every run, e.g. shaped_critic=false or
+    """Other TrainConfig fields as KEY=VALUE for every run, e.g. shaped_critic=true or
     dcn_steps=1 (ablations that locate the shaping overhead)."""
     ablations: tuple[str, ...] = ()
     """Also one-seed dcn runs with other settings, each a space-separated list of KEY=VALUE

@@ -53,7 +53,9 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
     diagnostic_rows = [line for line in table.splitlines() if line.startswith("| hopper | φ_")]
     assert len(diagnostic_rows) == 2 and "| hopper | PPO |" not in table
     assert "shaping_to_reward_std" in table and "potential_return_spearman" in table
-    assert proc.stdout.count("| hopper |") == 1 and proc.stdout.count("| hopper | φ_") == 2  # both tables printed
+    printed = [line for line in proc.stdout.splitlines() if line.startswith("| hopper |")]
+    assert len(printed) == 3 and sum(line.startswith("| hopper | φ_") for line in printed) == 2  # both tables
+    assert (out / "diagnostics.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     png = (out / "curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
@@ -75,3 +77,23 @@ def test_bad_flags_fail_fast_with_one_line(tmp_path, args, message):
     assert proc.returncode != 0
     assert message in proc.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_shaping_signal_script_tabulates_each_variants_diagnostics(tmp_path):
+    script = ROOT / "experiments" / "shaping_signal.py"
+    out = tmp_path / "signal"
+    args = ["--env", "corridor", "--variants", "first release", "shuffled Φ", "--seeds", "2",
+            "--total-steps", str(4 * preset("cpu").batch_size), "--out", str(out)]
+    proc = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert [(r["variant"], r["seed"]) for r in records] == [("first release", 0), ("first release", 1),
+                                                           ("shuffled Φ", 0), ("shuffled Φ", 1)]
+    assert records[0]["config"]["normalize_rewards"] is False and records[2]["config"]["potential_control"] == "shuffled"
+    for r in records:
+        assert set(r["diagnostics"]) == set(diagnostics.NAMES) and len(r["metrics"]["true_return"]) == 4
+    table = (out / "table.md").read_text()
+    assert "| first release | φ_DCN |" in table and "| shuffled Φ | φ_DCN |" in table and "final true return" in table
+    bad = subprocess.run([sys.executable, str(script), "--variants", "nope", "--out", str(tmp_path / "x")],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert bad.returncode != 0 and "unknown variant" in bad.stderr and not (tmp_path / "x").exists()
