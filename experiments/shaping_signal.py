@@ -92,7 +92,7 @@ def main(args: Args) -> Path:
     keys = ppo.seed_keys(seeds)
     print(f"device {info['device']}, jax {info['versions']['jax']}; {len(configs)} variants; writing to {out}")
     records = []
-    kept = ("env_steps", "true_return", *diagnostics.NAMES)
+    kept = ("env_steps", "true_return", "potential_std", "return_std", *diagnostics.NAMES)
     for name, cfg in configs.items():
         t0 = time.perf_counter()
         _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(keys)
