@@ -296,19 +296,14 @@ def node_features(graph: TransitionGraph) -> jax.Array:
     return graph.feature_sum * scale[:, None]
 
 
-def _per_visit(graph: TransitionGraph, total: jax.Array) -> jax.Array:
-    visited = graph.visits > 0
-    return jnp.where(visited, total / jnp.where(visited, graph.visits, 1.0), 0.0)
-
-
 def mean_rewards(graph: TransitionGraph) -> jax.Array:
     """Mean reward of the transitions leaving each node, ``(n,)`` (0 where unvisited)."""
-    return _per_visit(graph, graph.reward_sum)
+    return shrunk_means(graph, "reward", prior=0.0)
 
 
 def mean_returns(graph: TransitionGraph) -> jax.Array:
     """Mean return-to-go of the transitions leaving each node, ``(n,)`` (0 where unvisited)."""
-    return _per_visit(graph, graph.return_sum)
+    return shrunk_means(graph, "return", prior=0.0)
 
 
 def shrunk_means(graph: TransitionGraph, source: LabelSource = "return", prior: float = 0.0) -> jax.Array:
@@ -316,7 +311,7 @@ def shrunk_means(graph: TransitionGraph, source: LabelSource = "return", prior: 
     (Σ_node x + k · x̄) / (visits + k), k = ``prior`` visits' worth of the mean x̄ of all
     transitions. A node seen a few times sits near x̄; one seen often keeps its own mean
     (empirical-Bayes shrinkage, the posterior mean under a prior of strength k). ``prior=0``
-    gives the plain means."""
+    gives the plain means (0 at unvisited nodes)."""
     validation.check_choice("label source", source, LABEL_SOURCES)
     total = graph.return_sum if source == "return" else graph.reward_sum
     weight = jnp.sum(graph.visits)

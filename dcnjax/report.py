@@ -135,10 +135,15 @@ def read_records(path: Path) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
+def _last_tenth(iterations: int) -> int:
+    """How many iterations the end of a run is: the last 10%, at least one."""
+    return max(1, iterations // 10)
+
+
 def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
     """Mean true return of the training episodes that ended in the last 10% of iterations
     (or, if none did, in the last iteration in which any did); NaN if no episode ever ended."""
-    k = max(1, len(episodes) // 10)
+    k = _last_tenth(len(episodes))
     if episodes[-k:].sum() == 0:
         ended = np.flatnonzero(episodes)
         if ended.size == 0:
@@ -200,20 +205,21 @@ def final_diagnostics(metrics: dict[str, np.ndarray]) -> dict[str, float]:
     out = {}
     for name in diagnostics.NAMES:
         values = np.asarray(metrics[name], np.float64)
-        tail = values[len(values) - max(1, len(values) // 10):]
+        tail = values[len(values) - _last_tenth(len(values)):]
         out[name] = float(np.nanmean(tail)) if np.isfinite(tail).any() else float("nan")
     return out
 
 
-def diagnostics_table(records: list[dict], row: tuple[str, ...] = ("env", "method")) -> str:
+def diagnostics_table(records: list[dict], row: tuple[str, ...] = ("env", "method"), *, with_return: bool = False) -> str:
     """Markdown: one row per distinct value of the record fields ``row`` (e.g. environment and
-    method), the diagnostics of :func:`final_diagnostics` as mean over seeds [min, max]. Plain
-    PPO's runs (no shaping to diagnose) are left out."""
+    method), the diagnostics of :func:`final_diagnostics` as mean over seeds [min, max], and
+    with ``with_return`` the mean final true return over the seeds. Plain PPO's runs (no
+    shaping to diagnose) are left out."""
     groups = defaultdict(list)
     for r in records:
         if r["method"] != "none":
             groups[tuple(r[k] for k in row)].append(r)
-    header = list(row) + list(diagnostics.NAMES)
+    header = list(row) + list(diagnostics.NAMES) + (["final true return"] if with_return else [])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for key, runs in groups.items():
         cells = [METHOD_NAMES.get(v, v) if k == "method" else str(v) for k, v in zip(row, key)]
@@ -221,6 +227,8 @@ def diagnostics_table(records: list[dict], row: tuple[str, ...] = ("env", "metho
             values = np.array([r["diagnostics"][name] for r in runs], np.float64)
             values = values[np.isfinite(values)]
             cells.append(f"{values.mean():.3f} [{values.min():.3f}, {values.max():.3f}]" if values.size else "–")
+        if with_return:
+            cells.append(f"{np.nanmean([r['final_return'] for r in runs]):.1f}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

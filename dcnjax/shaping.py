@@ -172,9 +172,18 @@ def graph_loss(
 ) -> DCNLoss:
     """Eqs. 14–16 on ``graph``: labels from :func:`~dcnjax.graph.node_labels`, Ã from
     :func:`~dcnjax.graph.propagation_weights`, η from the config. Differentiable in ``params``."""
+    return _loss(params, operator, _loss_inputs(graph, config), config)
+
+
+def _loss_inputs(graph: TransitionGraph, config: ShapingConfig):
+    """What eqs. 14–16 read from the graph: features X, labels and their mask, Ã."""
     labels, mask = labels_of(graph, config)
-    weights = propagation_weights(graph, binary=config.binary_edges)
-    return dcn_loss(node_logits(params, graph, operator, config), labels, mask, weights, config.eta)
+    return node_features(graph), labels, mask, propagation_weights(graph, binary=config.binary_edges)
+
+
+def _loss(params, operator: jax.Array, inputs, config: ShapingConfig) -> DCNLoss:
+    features, labels, mask, weights = inputs
+    return dcn_loss(config.model.apply(params, operator, features), labels, mask, weights, config.eta)
 
 
 def fit_network(
@@ -190,10 +199,12 @@ def fit_network(
     fixed, in one ``lax.scan`` (Algorithm 1's DCN training on the current graph).
 
     Returns the new parameters and optimiser state, and the loss parts of the last step.
+    The graph's features, labels and Ã are computed once, outside the steps.
     """
+    inputs = _loss_inputs(graph, config)
 
     def loss(p):
-        parts = graph_loss(p, graph, operator, config)
+        parts = _loss(p, operator, inputs, config)
         return parts.total, parts
 
     def step(carry, _):

@@ -110,20 +110,13 @@ def main(args: Args) -> Path:
         d = batch[0]["diagnostics"]
         print(f"{name}: {seconds:.0f} s (compile included); seed {seeds[0]}: F/r {d['shaping_to_reward_std']:.3f}, "
               f"F in A_Φ {d['shaping_advantage_share']:.3f}, Spearman {d['potential_return_spearman']:.3f}", flush=True)
-    table = report.diagnostics_table(records, row=("variant", "method")).splitlines()
-    returns = {}
-    for r in records:
-        returns.setdefault(r["variant"], []).append(r["final_return"])
-    table[0] += " final true return |"
-    table[1] += "---|"
-    for i, variant in enumerate(dict.fromkeys(r["variant"] for r in records if r["method"] != "none")):
-        table[2 + i] += f" {np.nanmean(returns[variant]):.1f} |"
+    table = report.diagnostics_table(records, row=("variant", "method"), with_return=True)
     text = (f"# Shaping diagnostics by design choice: {args.env}, {args.preset} preset\n\n"
             f"Command: `{command}`  \nSeeds {seeds} (development seeds); {configs[args.variants[0]].total_steps:,} "
             f"steps a run; device {info['device']}; jax {info['versions']['jax']}; dcnjax commit "
             f"{info['commit'] or 'unknown'}.  \n{report.DIAGNOSTICS_NOTE} The last column is the mean "
             f"final true return over the seeds (not a comparison: two seeds, and not what these runs tune).\n\n"
-            + "\n".join(table) + "\n")
+            + table)
     report.write_atomic(out / "table.md", text)
     print(text)
     return out
