@@ -235,7 +235,8 @@ def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = N
 
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one
 #: GPU. ``seed``: the seed paper's Table 1 (8 processes, 128 steps, 4 minibatches, lr 2.5e-4).
-#: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes.
+#: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
+#: the positive control on the delayed-reward corridor (seconds on a CPU).
 PRESETS: dict[str, TrainConfig] = {
     "brax": TrainConfig(),
     "seed": TrainConfig(
@@ -245,6 +246,13 @@ PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(
         num_envs=24, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
         graph_nodes=128, policy_hidden=(64, 64), value_hidden=(64, 64),
+    ),
+    # The positive control's settings (tests/test_positive_control.py,
+    # experiments/positive_control.py): the corridor task, one critic, δ = 0.5, centroid nodes.
+    "control": TrainConfig(
+        env="corridor", episode_length=400, delay=20, num_envs=16, unroll_length=32, num_minibatches=4,
+        update_epochs=4, total_steps=16 * 32 * 80, graph_nodes=64, graph_assignment="centroids",
+        policy_hidden=(32, 32), value_hidden=(32, 32), delta=0.5, shaped_critic=False,
     ),
 }
 

@@ -10,8 +10,9 @@ and the same run with Φ permuted across the nodes (same values, no information)
 Settings: one critic (``shaped_critic=False``, so A_Φ = A + GAE(F; 0) carries the potential
 into the advantage; a second critic trained on the shaped return learns V − Φ and cancels most
 of it, as PBRS theory says it would with an exact critic), δ = 0.5, and centroid nodes, which cut
-the one-dimensional state into a chain of intervals. Measured on this machine with 8 seeds
-(mean true return over the run): PPO 216, φ_DCN 259 (higher on every seed), shuffled Φ 215.
+the one-dimensional state into a chain of intervals (the ``control`` preset). The figures of
+these runs are recorded by ``experiments/positive_control.py``
+(``experiments/results/positive_control_cpu/``).
 """
 
 import dataclasses
@@ -21,13 +22,9 @@ import numpy as np
 import pytest
 
 from dcnjax import ppo
-from dcnjax.config import TrainConfig
+from dcnjax.config import preset
 
-CONTROL = TrainConfig(
-    env="corridor", episode_length=400, delay=20, num_envs=16, unroll_length=32, num_minibatches=4,
-    update_epochs=4, total_steps=16 * 32 * 80, graph_nodes=64, graph_assignment="centroids",
-    policy_hidden=(32, 32), value_hidden=(32, 32), delta=0.5, shaped_critic=False,
-)
+CONTROL = preset("control")
 SEEDS = list(range(8))  # development seeds
 
 

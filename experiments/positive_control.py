@@ -1,0 +1,86 @@
+"""The positive control, recorded: φ_DCN against PPO and a shuffled Φ on the delayed-reward corridor.
+
+    python experiments/positive_control.py                # 8 development seeds, the control preset
+
+Trains each arm of :data:`ARMS` (the ``control`` preset: :class:`dcnjax.envs.Corridor`, reward
+delayed 20 steps, one critic, δ = 0.5, 64 centroid nodes) for the same seeds, in one vmapped
+program per arm, and reports per seed the area under the learning curve (the mean true return
+over the run) and its gain over PPO with the same seed, with the mean Spearman correlation of
+Φ and the nodes' returns over the second half. The two ``2 critics`` arms repeat the informative
+and the shuffled potential with a second critic on the shaped return at the paper's δ = 0.9.
+``tests/test_positive_control.py`` asserts the first three arms' outcome. Writes
+``results.jsonl`` and ``table.md`` to ``--out`` and prints the table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+from pathlib import Path
+
+import jax
+import numpy as np
+import tyro
+
+from dcnjax import ppo, report
+from dcnjax import config as config_lib
+
+#: arm -> the TrainConfig fields it changes from the ``control`` preset.
+ARMS: dict[str, dict] = {
+    "PPO": dict(shaping="none"),
+    "φ_DCN": dict(shaping="dcn"),
+    "φ_DCN, shuffled Φ": dict(shaping="dcn", potential_control="shuffled"),
+    "φ_DCN, 2 critics, δ 0.9": dict(shaping="dcn", shaped_critic=True, delta=0.9),
+    "φ_DCN, shuffled Φ, 2 critics, δ 0.9": dict(shaping="dcn", shaped_critic=True, delta=0.9, potential_control="shuffled"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """The positive control on the delayed-reward corridor."""
+
+    seeds: int = 8
+    """Development seeds (0, 1, ...), paired across arms."""
+    out: Path | None = None
+    """Output folder (default: runs/positive_control-<time>)."""
+
+
+def main(args: Args) -> Path:
+    if args.seeds < 1:
+        raise SystemExit("error: --seeds must be >= 1")
+    out = args.out or Path("runs") / f"positive_control-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    out.mkdir(parents=True, exist_ok=True)
+    info, command = report.environment_info(), report.command_line()
+    seeds = list(range(args.seeds))
+    base = config_lib.preset("control")
+    areas, records = {}, []
+    for arm, changes in ARMS.items():
+        cfg = dataclasses.replace(base, **changes)
+        _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(ppo.seed_keys(seeds))
+        metrics = {k: np.asarray(v) for k, v in metrics.items()}
+        areas[arm] = np.nanmean(metrics["true_return"], axis=1)
+        late = slice(cfg.num_iterations // 2, None)
+        spearman = np.nanmean(metrics["potential_return_spearman"][:, late], axis=1)
+        records += [{"arm": arm, "seed": seed, "area": float(areas[arm][i]), "spearman_second_half": float(spearman[i]),
+                     "true_returns": metrics["true_return"][i], "config": dataclasses.asdict(cfg),
+                     "command": command, **info} for i, seed in enumerate(seeds)]
+        print(f"{arm}: area {areas[arm].mean():.1f}", flush=True)
+    report.append_records(out / "results.jsonl", records)
+    lines = ["| arm | mean true return over the run | gain over PPO (paired) | seeds better than PPO | Spearman(Φ, return), 2nd half |",
+             "|---|---|---|---|---|"]
+    for arm in ARMS:
+        gain = areas[arm] - areas["PPO"]
+        rho = np.array([r["spearman_second_half"] for r in records if r["arm"] == arm])
+        lines.append(f"| {arm} | {areas[arm].mean():.1f} | {gain.mean():+.1f} ± {gain.std(ddof=1) / np.sqrt(len(seeds)) if len(seeds) > 1 else 0:.1f} "
+                     f"| {int((gain > 0).sum())} of {len(seeds)} | {np.nanmean(rho) if arm != 'PPO' else float('nan'):.2f} |")
+    text = (f"# Positive control: the delayed-reward corridor\n\nCommand: `{command}`  \nSeeds {seeds} (development "
+            f"seeds); {base.total_steps:,} steps a run; `control` preset; device {info['device']}; jax "
+            f"{info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nGain: mean ± standard error "
+            f"over seeds of the arm's area minus PPO's with the same seed.\n\n" + "\n".join(lines) + "\n")
+    report.write_atomic(out / "table.md", text)
+    print(text)
+    return out
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
