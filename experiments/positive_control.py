@@ -72,7 +72,7 @@ def main(args: Args) -> Path:
         gain = areas[arm] - areas["PPO"]
         rho = np.array([r["spearman_second_half"] for r in records if r["arm"] == arm])
         lines.append(f"| {arm} | {areas[arm].mean():.1f} | {gain.mean():+.1f} ± {gain.std(ddof=1) / np.sqrt(len(seeds)) if len(seeds) > 1 else 0:.1f} "
-                     f"| {int((gain > 0).sum())} of {len(seeds)} | {np.nanmean(rho) if arm != 'PPO' else float('nan'):.2f} |")
+                     f"| {int((gain > 0).sum())} of {len(seeds)} | {'–' if arm == 'PPO' else f'{np.nanmean(rho):.2f}'} |")
     text = (f"# Positive control: the delayed-reward corridor\n\nCommand: `{command}`  \nSeeds {seeds} (development "
             f"seeds); {base.total_steps:,} steps a run; `control` preset; device {info['device']}; jax "
             f"{info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nGain: mean ± standard error "
