@@ -16,7 +16,7 @@ device-to-host round trip counts) for:
 
 All in float32 at ``Precision.HIGHEST``, each checked against a float64 numpy product. The
 floor is n² · 4 B over the faster of the device's measured copy and read-only bandwidths
-(operator.py's yardstick). Prints µs per step and × floor, and appends to RESULTS.md.
+(operator_speed.py's yardstick). Prints µs per step and × floor, and appends to RESULTS.md.
 """
 
 from __future__ import annotations
@@ -29,9 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
+from recording import record_benchmark
 from timing import bandwidths, timed
 
-from dcnjax import report
+from dcnjax import provenance
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 _HIGHEST = jax.lax.Precision.HIGHEST
@@ -64,7 +65,7 @@ def power_steps(product, steps: int, x, M):
 
 
 def main(args: Args) -> None:
-    info = report.environment_info()
+    info = provenance.environment_info()
     copy_bw, read_bw = bandwidths(args.repeats)
     bandwidth = max(copy_bw, read_bw)
     print(f"device {info['device']}, jax {info['versions']['jax']}, "
@@ -98,7 +99,7 @@ def main(args: Args) -> None:
         cells = [f"{r[name][0]:.1f} ({r[name][0] / r['floor_us']:.2f}×)" for name in FORMS]
         worst = max(r[name][1] for name in FORMS)
         lines.append(f"| {r['n']} | {r['floor_us']:.1f} | " + " | ".join(cells) + f" | {worst:.1e} |")
-    report.record_benchmark(
+    record_benchmark(
         RESULTS, "power_step.py",
         f"{args.steps} unrolled steps a call on a random dense row-stochastic P, median of {args.repeats}; "
         f"bandwidth {copy_bw / 1e9:.1f} GB/s copy, {read_bw / 1e9:.1f} GB/s read-only sum; "

@@ -23,11 +23,12 @@ import jax
 import jax.numpy as jnp
 import optax
 import tyro
+from recording import record_benchmark
 from timing import timed
 
 import dcnjax
 from dcnjax import config as config_lib
-from dcnjax import report
+from dcnjax import provenance
 from dcnjax import shaping as shaping_lib
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -59,7 +60,7 @@ def main(args: Args) -> None:
     cfg = config_lib.preset(args.preset, env="hopper")
     sconfig = cfg.shaping_config
     T, E, n = cfg.unroll_length, cfg.num_envs, cfg.graph_nodes
-    info = report.environment_info()
+    info = provenance.environment_info()
     print(f"device {info['device']}, jax {info['versions']['jax']}; preset {args.preset}: "
           f"{E} envs × {T} steps, {n} nodes, d = {args.obs_dim}, {cfg.dcn_steps} DCN steps")
     optimizer = optax.adam(cfg.dcn_learning_rate)
@@ -112,7 +113,7 @@ def main(args: Args) -> None:
     lines = [f"| stage | 1 seed ms | {args.seeds} seeds vmapped ms | ratio (1 = free, {args.seeds} = no gain) |",
              "|---|---|---|---|"]
     lines += [f"| {name} | {a:.3f} | {b:.3f} | {b / a:.2f} |" for name, a, b in rows]
-    report.record_benchmark(
+    record_benchmark(
         RESULTS, "shaping_step.py",
         f"preset {args.preset}: {E} envs × {T} steps a batch, {n} graph nodes, obs dim {args.obs_dim}, "
         f"μ = {sconfig.mu}, PageRank warm-started, check every {sconfig.check_every}; median of {args.repeats}.",

@@ -13,8 +13,8 @@ single-seed run's time times ``--seeds``). Each program is called once untimed f
 "first call" (it also pays one-time costs), then ``--repeats`` more times; the figures are the
 median of those (the programs' times vary by a few percent from call to call). With
 ``--profile``, one more call of each program runs under JAX's profiler and a second table
-splits its device time by stage of the iteration (:data:`dcnjax.ppo.STAGES`, see
-:mod:`dcnjax.profiling`), with the operations that took most. With ``--physics``, the bare
+splits its device time by stage of the iteration (:data:`dcnjax.trainer.STAGES`, see
+:mod:`profiling`, this folder's ``profiling.py``), with the operations that took most. With ``--physics``, the bare
 environment (the same envs stepped as often, random actions, no learning) is timed for one
 seed and vmapped seeds too: the gain from vmapping that the physics alone allows. Prints the
 tables and appends them to benchmarks/RESULTS.md.
@@ -24,14 +24,18 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import shlex
 import time
 from pathlib import Path
+from typing import Annotated
 
 import jax
 import numpy as np
+import profiling
 import tyro
+from recording import record_benchmark
 
-from dcnjax import compilation, devices, envs, ppo, profiling, report
+from dcnjax import cli, compilation, devices, envs, provenance, trainer
 from dcnjax import config as config_lib
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -42,9 +46,9 @@ class Args:
     """Fused-loop throughput benchmark."""
 
     env: str = "hopper"
+    """Environment."""
     preset: str = "cpu"
-    num_envs: int | None = None
-    """Parallel environments (default: the preset's)."""
+    """Hyper-parameter preset (cpu, brax, paper, control); the config flags below override it."""
     iterations: int = 10
     """Iterations (batches) per run, the warm-up included."""
     seeds: int = 4
@@ -52,13 +56,10 @@ class Args:
     devices: int = 1
     """Also run dcn data-parallel on this many devices with devices × num_envs envs (weak
     scaling), for the scaling efficiency steps/s(N devices) / (N × steps/s(1 device))."""
-    overrides: tuple[str, ...] = ()
-    """Other TrainConfig fields as KEY=VALUE for every run, e.g. shaped_critic=true or
-    dcn_steps=1 (ablations that locate the shaping overhead)."""
     ablations: tuple[str, ...] = ()
-    """Also one-seed dcn runs with other settings, each a space-separated list of KEY=VALUE
-    overrides, e.g. "pagerank_solver=solve": what a setting costs or saves, measured in the
-    same run as the others."""
+    """Also one-seed dcn runs with other settings, each one string of config flags, e.g.
+    "--shaping.pagerank.solver solve" or "--shaping.dcn-steps 1 --shaping.shaped-critic": what a
+    setting costs or saves, measured in the same run as the others."""
     profile: bool = False
     """Also profile one more call of each program: device ms per iteration by stage."""
     top_ops: int = 8
@@ -70,15 +71,12 @@ class Args:
     seed's envs and for the vmapped seeds': the seed-vmapping gain the physics alone allows."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
-
-
-#: Fields no --overrides or --ablations may set, and what to use instead.
-RESERVED = {"env": "use --env", "num_envs": "use --num-envs", "total_steps": "use --iterations",
-            "shaping": "the benchmark runs none, gcn and dcn itself"}
+    config: Annotated[config_lib.TrainConfig, cli.FLAT] = config_lib.PRESETS["cpu"]
+    """Every run's configuration (its budget set by --iterations, its method by the benchmark)."""
 
 
 def program_keys(seeds: int) -> jax.Array:
-    return ppo.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
+    return trainer.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
 
 
 def lower_for_seeds(fn, seeds: int) -> jax.stages.Lowered:
@@ -87,7 +85,7 @@ def lower_for_seeds(fn, seeds: int) -> jax.stages.Lowered:
 
 
 def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
-    return lower_for_seeds(ppo.make_train(cfg, mesh=mesh), seeds)
+    return lower_for_seeds(trainer.make_train(cfg, mesh=mesh), seeds)
 
 
 def lower_physics(cfg: config_lib.TrainConfig, seeds: int):
@@ -137,7 +135,7 @@ def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_s
     """Device ms per iteration by stage (one column per run), then ``top_run``'s costliest ops."""
     names = list(profiles)
     lines = ["| stage | " + " | ".join(f"{n} ms/iter" for n in names) + " |", "|---|" + "---|" * len(names)]
-    for stage in (*ppo.STAGES, "other", "unnamed"):
+    for stage in (*trainer.STAGES, "other", "unnamed"):
         cells = [1e3 * p.by_scope[stage] / iterations for p in profiles.values()]
         if any(c >= 0.005 for c in cells):
             lines.append(f"| {stage} | " + " | ".join(f"{c:.2f}" for c in cells) + " |")
@@ -149,7 +147,7 @@ def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_s
     if any(p.by_scope["unnamed"] > 0.1 * p.device_s for p in profiles.values()):
         lines.append("'unnamed' is time in operations the HLO does not name, on a GPU XLA's command "
                      "buffers (CUDA graphs); profile with XLA_FLAGS=--xla_gpu_enable_command_buffer= to "
-                     "attribute them to stages (see dcnjax.profiling).")
+                     "attribute them to stages (see benchmarks/profiling.py).")
     lines += ["",
               f"Costliest operations of {top_run} (ms per iteration, launches per iteration, name stack):", "",
               "| op | stage | ms/iter | launches/iter | name stack |", "|---|---|---|---|---|"]
@@ -161,36 +159,39 @@ def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_s
 
 
 def base_config(args: Args) -> config_lib.TrainConfig:
-    """The config every run shares (``shaping`` aside); ``ValueError`` if a flag is invalid."""
+    """The config every run shares (the method aside); ``ValueError`` if a flag is invalid."""
     if args.repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
-    base = config_lib.preset(args.preset, env=args.env, **config_lib.parse_overrides(args.overrides, RESERVED))
-    if args.num_envs is not None:
-        base = dataclasses.replace(base, num_envs=args.num_envs)
-    return dataclasses.replace(base, total_steps=args.iterations * base.batch_size)
+    base = config_lib.replace(args.config, env=args.env)
+    return config_lib.replace(base, total_steps=args.iterations * base.batch_size)
+
+
+def ablation_config(base: config_lib.TrainConfig, flags: str) -> config_lib.TrainConfig:
+    """``base`` for φ_DCN with one ablation's config flags applied (its budget kept)."""
+    try:
+        changed = tyro.cli(config_lib.TrainConfig, default=base.with_method("dcn"), args=shlex.split(flags))
+    except SystemExit:  # tyro has printed why
+        raise ValueError(f"--ablations {flags!r}: not a valid list of config flags") from None
+    return config_lib.replace(changed, total_steps=base.total_steps)
 
 
 def main(args: Args) -> None:
     try:
         base = base_config(args)
-        ablation_configs = {
-            "dcn, " + " ".join(a.split()):
-                dataclasses.replace(base, shaping="dcn", **config_lib.parse_overrides(a.split(), RESERVED, "--ablations"))
-            for a in args.ablations
-        }
+        ablation_configs = {"dcn, " + " ".join(a.split()): ablation_config(base, a) for a in args.ablations}
     except ValueError as e:  # a bad flag or config field: one line, not a traceback
-        raise SystemExit(f"error: {e}") from None
-    info = report.environment_info()
+        raise cli.fail(str(e)) from None
+    info = provenance.environment_info()
     print(f"device {info['device']}, jax {info['versions']['jax']}; {args.env}, {base.num_envs} envs × "
           f"{base.unroll_length} steps, {base.num_iterations} iterations")
-    runs = {method: (dataclasses.replace(base, shaping=method), 1) for method in ("none", "gcn", "dcn")}
+    runs = {method: (base.with_method(method), 1) for method in ("none", "gcn", "dcn")}
     runs.update({name: (cfg, 1) for name, cfg in ablation_configs.items()})
     vmapped_name = f"dcn, {args.seeds} seeds vmapped"
-    runs[vmapped_name] = (dataclasses.replace(base, shaping="dcn"), args.seeds)
+    runs[vmapped_name] = (base.with_method("dcn"), args.seeds)
     meshes = {}
     if args.devices > 1:
         parallel_name = f"dcn, {args.devices} devices × {base.num_envs} envs"
-        runs[parallel_name] = (dataclasses.replace(base, shaping="dcn", num_envs=args.devices * base.num_envs), 1)
+        runs[parallel_name] = (config_lib.replace(base, method="dcn", num_envs=args.devices * base.num_envs), 1)
         meshes[parallel_name] = devices.env_mesh(args.devices)
     lowering = {name: functools.partial(lower, *run, meshes.get(name)) for name, run in runs.items()}
     physics_runs, physics_vmapped = {}, f"physics only, {args.seeds} seeds vmapped"
@@ -227,9 +228,9 @@ def main(args: Args) -> None:
     if args.devices > 1:
         efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")
-    settings = (f"{args.env}, preset {args.preset}{''.join(f', {o}' for o in args.overrides)}, {base.num_envs} envs × "
+    settings = (f"{args.env}, preset {args.preset}, {base.num_envs} envs × "
                 f"{base.unroll_length} steps, {base.num_iterations} iterations (one a warm-up)")
-    report.record_benchmark(
+    record_benchmark(
         RESULTS, "train_throughput.py",
         f"{settings}; each program is called once, then {args.repeats} timed calls, steps/s from their median; "
         f"the programs compile in parallel threads before any runs (so compile times overlap).",
@@ -239,10 +240,10 @@ def main(args: Args) -> None:
         profiled = [name for name in runs if name != "gcn"]
         profiles = {}
         for name in profiled:
-            _, profiles[name] = profiling.profile(programs[name].executable, program_keys(runs[name][1]), scopes=ppo.STAGES)
+            _, profiles[name] = profiling.profile(programs[name].executable, program_keys(runs[name][1]), scopes=trainer.STAGES)
             print(f"profiled {name}: {profiles[name].device_s:.2f} s of device time in {profiles[name].wall_s:.2f} s "
                   f"({profiles[name].kernels:,} operations)", flush=True)
-        report.record_benchmark(
+        record_benchmark(
             RESULTS, "train_throughput.py (profile)",
             f"{settings}; one more call of each program (gcn aside) under JAX's profiler: device time by stage "
             f"of the iteration (kernels summed over seeds), ÷ {base.num_iterations} iterations.",
@@ -252,4 +253,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args, description=__doc__.split("\n")[0]))

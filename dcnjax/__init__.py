@@ -5,6 +5,14 @@ The method of Sang et al. (Front. Phys. 2023), φ_DCN, and its undirected baseli
 for the map from equations to functions.
 """
 
+import importlib as _importlib
+import importlib.util as _importlib_util
+
+from dcnjax import brax_compat
+
+# First, before any module imports Brax or MJX: without the optional backends' messages.
+brax_compat.quiet_imports()
+
 from dcnjax.graph import (
     TransitionGraph,
     add_transitions,
@@ -28,7 +36,7 @@ from dcnjax.operators import (
     symmetrized_operator,
     teleport_matrix,
 )
-from dcnjax.pagerank import PageRankResult, pagerank, pagerank_solve
+from dcnjax.pagerank import PageRankOptions, PageRankResult, pagerank, pagerank_solve
 from dcnjax.shaping import (
     ShapingConfig,
     fit_network,
@@ -47,6 +55,7 @@ __version__ = "0.1.0"
 __all__ = [
     "DCN",
     "DCNLoss",
+    "PageRankOptions",
     "PageRankResult",
     "ShapingConfig",
     "TransitionGraph",
@@ -81,3 +90,10 @@ __all__ = [
     "symmetrized_operator",
     "teleport_matrix",
 ]
+
+
+def __getattr__(name: str):
+    """``dcnjax.envs``, ``dcnjax.ppo``, …: a submodule not imported yet is imported on first use."""
+    if not name.startswith("_") and _importlib_util.find_spec(f"{__name__}.{name}") is not None:
+        return _importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

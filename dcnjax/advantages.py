@@ -1,4 +1,4 @@
-"""Advantage estimates for PPO with shaping (SPEC item 8, seed §4.3 and Algorithm 1 line 9)."""
+"""Advantage estimates for PPO with shaping (docs/method.md §10; seed §4.3 and Algorithm 1 line 9)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def standardize(x: jax.Array, eps: float = 1e-8) -> jax.Array:
 
 
 def mix_advantages(advantages: jax.Array, shaped_advantages: jax.Array, delta: float) -> jax.Array:
-    """δ · norm(A) + (1 − δ) · norm(A_Φ) (SPEC item 8; seed §4.3's Q_comb, Table 1's δ = 0.9).
+    """δ · norm(A) + (1 − δ) · norm(A_Φ) (docs/method.md §10; seed §4.3's Q_comb, Table 1's δ = 0.9).
 
     A comes from the environment reward, A_Φ from the shaped reward r + F; each is
     standardised before the mix. (The seed's Algorithm 1 writes this weight as μ; the φ_GCN

@@ -1,19 +1,26 @@
-"""Training configuration: one frozen dataclass, validated up front, and named presets."""
+"""Training configuration: one config tree, validated up front, and named presets.
+
+:class:`TrainConfig` holds the environment, the budget and PPO's settings, and the shaping
+method as a :class:`~dcnjax.shaping.ShapingConfig` (``None`` for plain PPO), which holds the
+PageRank options (:class:`~dcnjax.pagerank.PageRankOptions`). Command lines are built from the
+tree by tyro (:mod:`dcnjax.cli`): ``--learning-rate``, ``--shaping.delta``,
+``--shaping.pagerank.mu``, …
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Iterable, Literal, Mapping
+from typing import Literal
+
+import tyro
 
 from dcnjax import health, validation
 from dcnjax.envs import ENVIRONMENTS
-from dcnjax.graph import ASSIGNMENTS, GRAPH_MODES
 from dcnjax.shaping import ShapingConfig
 
-SHAPING_METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
-GRAPH_STATISTICS: tuple[str, ...] = ("running", "frozen")
-POTENTIAL_CONTROLS: tuple[str, ...] = ("none", "shuffled", "constant")
+METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
+Method = Literal["none", "gcn", "dcn"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,74 +37,73 @@ class TrainConfig:
     of its discounted return and clipped to ±``reward_clip``
     (:mod:`dcnjax.reward_normalization`), then multiplied by ``reward_scale``.
 
-    Graph input: states enter the graph normalised by the policy's running observation
-    statistics (``graph_statistics="running"``) or by a copy of them that stops following
-    them after iteration ``graph_freeze_iteration`` (``"frozen"``), so that a state keeps its
-    node. ``potential_control`` replaces the Φ that shapes by a negative control: the DCN's
-    Φ permuted across nodes once per run (``"shuffled"``: the same values, no information) or
-    its mean at every node (``"constant"``).
+    Method: ``shaping`` is the shaping method (``operator`` ``"dcn"``: φ_DCN, ``"gcn"``:
+    φ_GCN) or ``None``, plain PPO on the delayed reward; :attr:`method` names it.
     """
 
-    # Environment
-    env: str = "halfcheetah"
+    env: tyro.conf.Suppress[str] = "halfcheetah"
+    """Environment name (:data:`dcnjax.envs.ENVIRONMENTS`); scripts set it from --envs."""
     delay: int = 20
+    """Reward delay: the reward is accumulated and paid every ``delay`` steps and at episode ends (1 = undelayed)."""
     episode_length: int = 1000
-    # Method
-    shaping: Literal["none", "gcn", "dcn"] = "dcn"
-    # Budget and batch
+    """Time limit of an episode (a truncation, not a termination)."""
     total_steps: int = 5_000_000
+    """Agent steps per run, across all parallel envs (the warm-up batch included)."""
     num_envs: int = 2048
+    """Parallel environments."""
     unroll_length: int = 20
+    """Steps per env per iteration (a batch is num_envs × unroll_length)."""
     num_minibatches: int = 32
+    """Minibatches per PPO epoch."""
     update_epochs: int = 4
-    # PPO (seed Table 1 where it applies)
+    """PPO epochs per batch."""
     learning_rate: float = 3e-4
+    """Adam step size of the policy and critics."""
     gamma: float = 0.99
+    """Discount γ (also of the shaping reward F = γΦ(s') − Φ(s))."""
     gae_lambda: float = 0.95
+    """GAE λ."""
     clip_eps: float = 0.1
+    """PPO's ratio clip ε (seed Table 1)."""
     entropy_coef: float = 0.01
+    """Weight of the entropy bonus."""
     value_coef: float = 0.5
+    """Weight of the value loss."""
     max_grad_norm: float = 1.0
+    """Global-norm clip of each network's gradient."""
     reward_scale: float = 1.0
+    """Multiplies the (normalised) reward."""
     normalize_observations: bool = True
+    """Normalise observations by running statistics (the first batch is then a warm-up)."""
     normalize_rewards: bool = True
+    """Divide the reward by a running std of its discounted return (every method)."""
     reward_clip: float = 10.0
+    """Clip of the normalised reward (inf: none)."""
     policy_hidden: tuple[int, ...] = (32, 32, 32, 32)
+    """Hidden layer widths of the policy MLP."""
     value_hidden: tuple[int, ...] = (256, 256, 256)
-    # Shaping (seed Table 1: μ 0.01, λ = η 10, δ 0.9)
-    delta: float = 0.9
-    shaped_critic: bool = False
-    shaping_scale: float = 1.0
-    graph_nodes: int = 256
-    graph_mode: Literal["abstract", "trajectory"] = "abstract"
-    graph_assignment: Literal["simhash", "centroids"] = "simhash"
-    graph_decay: float = 1.0
-    graph_statistics: Literal["running", "frozen"] = "frozen"
-    graph_freeze_iteration: int = 10
-    potential_control: Literal["none", "shuffled", "constant"] = "none"
-    dcn_every: int = 1
-    dcn_steps: int = 20
-    dcn_learning_rate: float = 3e-3
-    mu: float = ShapingConfig.mu
-    eta: float = ShapingConfig.eta
-    operator_variant: Literal["self_loops", "teleport"] = ShapingConfig.variant
-    pagerank_solver: Literal["power", "solve"] = ShapingConfig.solver
-    pagerank_tol: float = ShapingConfig.tol
-    pagerank_max_iters: int = ShapingConfig.max_iters
-    pagerank_check_every: int = ShapingConfig.check_every
-    binary_edges: bool = ShapingConfig.binary_edges
-    potential: Literal["beta", "alpha_beta"] = ShapingConfig.potential
-    label_source: Literal["return", "reward"] = ShapingConfig.label_source
-    label_mode: Literal["rank", "minmax", "positive"] = ShapingConfig.label_mode
-    label_prior: float = ShapingConfig.label_prior
-    label_min_visits: float = ShapingConfig.label_min_visits
-    label_lambda: float = 1.0
-    dcn_hidden: int = ShapingConfig.hidden
-    # Reliability: what a NaN/inf (or unconverged PageRank) does, see dcnjax.health
+    """Hidden layer widths of the critic MLP(s)."""
     on_nonfinite: Literal["skip", "stop"] = "skip"
+    """On a NaN/inf (or unconverged PageRank): skip the bad update and count it, or stop (dcnjax.health)."""
+    shaping: tyro.conf.AvoidSubcommands[ShapingConfig | None] = ShapingConfig()
+    """The shaping method (seed Table 1: μ 0.01, λ = η 10, δ 0.9); None: plain PPO. Scripts
+    set it from --methods."""
 
     def __post_init__(self):
         validate(self)
+
+    @property
+    def method(self) -> Method:
+        """``"none"`` (plain PPO), ``"gcn"`` or ``"dcn"``."""
+        return "none" if self.shaping is None else self.shaping.operator
+
+    def with_method(self, method: Method) -> "TrainConfig":
+        """This config for ``method``: plain PPO drops the shaping; ``"gcn"``/``"dcn"`` set the
+        operator (of this config's shaping settings, or the defaults if it has none)."""
+        validation.check_choice("method", method, METHODS)
+        if method == "none":
+            return dataclasses.replace(self, shaping=None)
+        return dataclasses.replace(self, shaping=dataclasses.replace(self.shaping or ShapingConfig(), operator=method))
 
     @property
     def batch_size(self) -> int:
@@ -114,27 +120,6 @@ class TrainConfig:
         """Iterations (batches) of the run, the warm-up included."""
         return self.total_steps // self.batch_size
 
-    @property
-    def shaping_config(self) -> ShapingConfig:
-        """The :class:`~dcnjax.ShapingConfig` of this run (``shaping`` must not be ``"none"``)."""
-        return ShapingConfig(
-            operator="dcn" if self.shaping == "none" else self.shaping,
-            mu=self.mu,
-            variant=self.operator_variant,
-            solver=self.pagerank_solver,
-            tol=self.pagerank_tol,
-            max_iters=self.pagerank_max_iters,
-            check_every=self.pagerank_check_every,
-            binary_edges=self.binary_edges,
-            potential=self.potential,
-            eta=self.eta,
-            hidden=self.dcn_hidden,
-            label_source=self.label_source,
-            label_mode=self.label_mode,
-            label_prior=self.label_prior,
-            label_min_visits=self.label_min_visits,
-        )
-
 
 def _positive(name: str, value) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -145,10 +130,11 @@ def validate(c: TrainConfig) -> None:
     """Raise ``ValueError`` with a one-line message for the first invalid field of ``c``."""
     if c.env not in ENVIRONMENTS:
         raise ValueError(f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
-    validation.check_choice("shaping", c.shaping, SHAPING_METHODS)
+    if not (c.shaping is None or isinstance(c.shaping, ShapingConfig)):
+        raise ValueError(f"shaping must be a ShapingConfig or None (plain PPO), got {c.shaping!r}")
     validation.check_choice("on_nonfinite", c.on_nonfinite, health.POLICIES)
     for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length",
-                 "num_minibatches", "update_epochs", "graph_nodes", "dcn_every", "dcn_steps"):
+                 "num_minibatches", "update_epochs"):
         validation.check_positive_int(name, getattr(c, name))
     if c.num_iterations <= c.warmup_batches:
         raise ValueError(
@@ -160,105 +146,74 @@ def validate(c: TrainConfig) -> None:
             f"num_envs × unroll_length = {c.batch_size} must be divisible by "
             f"num_minibatches = {c.num_minibatches}"
         )
-    for name in ("learning_rate", "clip_eps", "max_grad_norm", "reward_scale", "dcn_learning_rate"):
+    for name in ("learning_rate", "clip_eps", "max_grad_norm", "reward_scale"):
         _positive(name, getattr(c, name))
     if not (isinstance(c.reward_clip, (int, float)) and c.reward_clip > 0):  # inf: no clipping
         raise ValueError(f"reward_clip must be a positive number (inf for none), got {c.reward_clip!r}")
-    validation.check_choice("graph_statistics", c.graph_statistics, GRAPH_STATISTICS)
-    validation.check_choice("potential_control", c.potential_control, POTENTIAL_CONTROLS)
-    if not (isinstance(c.graph_freeze_iteration, int) and c.graph_freeze_iteration >= 0):
-        raise ValueError(f"graph_freeze_iteration must be an integer >= 0, got {c.graph_freeze_iteration!r}")
-    for name in ("entropy_coef", "value_coef", "shaping_scale"):
+    for name in ("entropy_coef", "value_coef"):
         value = getattr(c, name)
         if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be >= 0, got {value!r}")
     validation.check_unit_interval("gamma", c.gamma, closed_low=False)
     validation.check_unit_interval("gae_lambda", c.gae_lambda)
-    validation.check_unit_interval("label_lambda", c.label_lambda)
-    validation.check_unit_interval("delta", c.delta)
-    validation.check_choice("graph_mode", c.graph_mode, GRAPH_MODES)
-    validation.check_choice("graph_assignment", c.graph_assignment, ASSIGNMENTS)
-    validation.check_unit_interval("graph_decay", c.graph_decay, closed_low=False)
     for name in ("policy_hidden", "value_hidden"):
         sizes = getattr(c, name)
         if not sizes or any(not isinstance(h, int) or h < 1 for h in sizes):
             raise ValueError(f"{name} must be a non-empty tuple of positive layer widths, got {sizes!r}")
-    if c.shaping != "none":
-        if c.graph_mode == "trajectory" and c.graph_nodes < c.batch_size:
-            raise ValueError(
-                f"graph_mode='trajectory' needs graph_nodes >= num_envs × unroll_length "
-                f"= {c.batch_size}, got {c.graph_nodes}"
-            )
-        if c.graph_mode == "abstract" and c.graph_assignment == "simhash" and c.graph_nodes & (c.graph_nodes - 1):
-            raise ValueError(f"graph_assignment='simhash' needs graph_nodes to be a power of two, got {c.graph_nodes}")
-    # μ, η, the operator variant, the potential and the labels: checked for every method, so a
-    # config is valid or not whatever its `shaping`.
-    c.shaping_config
-
-
-def parse_overrides(items: Iterable[str], reserved: Mapping[str, str] | None = None, flag: str = "--overrides") -> dict:
-    """``KEY=VALUE`` strings (a command line's ``--overrides``) as :class:`TrainConfig` field
-    values, typed like the field's default (``true``/``false`` for booleans, ``64,64`` for
-    tuples). ``reserved`` maps fields the caller sets itself to what to say instead (e.g.
-    ``{"env": "use --envs"}``); ``flag`` names the option in error messages.
-
-    Raises:
-      ValueError: one line naming the bad item (no ``=``, a reserved or unknown field, a value
-        of the wrong type).
-    """
-    reserved = reserved or {}
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
-    parsed = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"{flag} {item!r}: expected KEY=VALUE")
-        if key in reserved:
-            raise ValueError(f"{flag} {key}: {reserved[key]}")
-        if key not in fields:
-            raise ValueError(f"{flag} {key}: not a TrainConfig field; valid: {', '.join(sorted(set(fields) - set(reserved)))}")
-        default = fields[key].default
-        try:
-            if isinstance(default, bool):
-                if text.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError
-                value = text.lower() in ("true", "1")
-            elif isinstance(default, tuple):
-                value = tuple(int(x) for x in text.split(",") if x)
-            else:
-                value = type(default)(text)
-        except ValueError:
-            raise ValueError(f"{flag} {key}={text!r}: expected a {type(default).__name__}") from None
-        parsed[key] = value
-    return parsed
+    if c.shaping is not None and c.shaping.graph_mode == "trajectory" and c.shaping.graph_nodes < c.batch_size:
+        raise ValueError(
+            f"graph_mode='trajectory' needs graph_nodes >= num_envs × unroll_length "
+            f"= {c.batch_size}, got {c.shaping.graph_nodes}"
+        )
 
 
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one
-#: GPU. ``seed``: the seed paper's Table 1 (8 processes, 128 steps, 4 minibatches, lr 2.5e-4).
+#: GPU. ``paper``: the seed paper's Table 1 (8 processes, 128 steps, 4 minibatches, lr 2.5e-4).
 #: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
-#: the positive control on the delayed-reward corridor (seconds on a CPU).
+#: the positive control on the delayed-reward corridor (small enough for a test).
 PRESETS: dict[str, TrainConfig] = {
     "brax": TrainConfig(),
-    "seed": TrainConfig(
+    "paper": TrainConfig(
         num_envs=8, unroll_length=128, num_minibatches=4, update_epochs=4, learning_rate=2.5e-4,
         total_steps=1_000_000,
     ),
     "cpu": TrainConfig(
         num_envs=24, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
-        graph_nodes=128, policy_hidden=(64, 64), value_hidden=(64, 64),
+        policy_hidden=(64, 64), value_hidden=(64, 64), shaping=ShapingConfig(graph_nodes=128),
     ),
     # The positive control's settings (tests/test_positive_control.py,
     # experiments/positive_control.py): the corridor task, one critic, δ = 0.5, centroid nodes.
     "control": TrainConfig(
         env="corridor", episode_length=400, delay=20, num_envs=16, unroll_length=32, num_minibatches=4,
-        update_epochs=4, total_steps=16 * 32 * 80, graph_nodes=64, graph_assignment="centroids",
-        policy_hidden=(32, 32), value_hidden=(32, 32), delta=0.5, shaped_critic=False,
+        update_epochs=4, total_steps=16 * 32 * 80, policy_hidden=(32, 32), value_hidden=(32, 32),
+        shaping=ShapingConfig(graph_nodes=64, graph_assignment="centroids", delta=0.5, shaped_critic=False),
     ),
 }
 
 
 def preset(name: str, **overrides) -> TrainConfig:
-    """The named preset with ``overrides`` applied (validated)."""
+    """The named preset with ``overrides`` applied (validated). ``method=`` sets the method
+    (:meth:`TrainConfig.with_method`); ``shaping=`` takes a dict of
+    :class:`~dcnjax.shaping.ShapingConfig` fields to replace (``pagerank=`` inside it a dict of
+    :class:`~dcnjax.pagerank.PageRankOptions` fields)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
-    return dataclasses.replace(PRESETS[name], **overrides)
+    return replace(PRESETS[name], **overrides)
+
+
+def replace(config: TrainConfig, *, method: Method | None = None, **changes) -> TrainConfig:
+    """``dataclasses.replace`` through the tree: ``shaping={"delta": 0.5, "pagerank": {"mu":
+    0.05}}`` replaces those fields of the nested configs; ``method=`` then sets the method."""
+    shaping = changes.pop("shaping", dataclasses.MISSING)
+    if isinstance(shaping, dict):
+        base = config.shaping or ShapingConfig()
+        pagerank = shaping.pop("pagerank", None)
+        if isinstance(pagerank, dict):
+            shaping["pagerank"] = dataclasses.replace(base.pagerank, **pagerank)
+        elif pagerank is not None:
+            shaping["pagerank"] = pagerank
+        shaping = dataclasses.replace(base, **shaping)
+    if shaping is not dataclasses.MISSING:
+        changes["shaping"] = shaping
+    config = dataclasses.replace(config, **changes)
+    return config if method is None else config.with_method(method)

@@ -12,8 +12,9 @@ change between reset and step.)
 ``VmapWrapper``, plus :class:`NextObservationWrapper`, which keeps the true successor
 observation (the terminal one at an episode end) in ``state.info['next_obs']`` before the
 auto-reset replaces ``state.obs``. Brax's auto-reset restarts every episode from the start
-state its env was first reset to; :func:`refresh_reset_states` draws new ones, and the trainer
-calls it once per batch, so episodes start from the environment's random initial states.
+state its env was first reset to; :func:`dcnjax.brax_compat.refresh_reset_states` draws new
+ones, and the trainer calls it once per batch, so episodes start from the environment's random
+initial states.
 """
 
 from __future__ import annotations
@@ -23,32 +24,8 @@ import jax.numpy as jnp
 from brax import envs as brax_envs
 from brax.envs.wrappers import training as brax_wrappers
 
-from dcnjax import validation
+from dcnjax import brax_compat, validation
 
-def _patch_brax_fluid_clip() -> None:
-    """Brax 0.14.2's fluid model (swimmer) calls ``jnp.clip(x, a_min=...)``, removed in JAX 0.10.
-
-    Give ``brax.fluid`` a ``jnp`` whose ``clip`` also takes the old keywords; nothing else
-    changes. A no-op where ``jnp.clip`` still accepts them.
-    """
-    try:
-        jnp.clip(jnp.zeros(()), a_min=0.0)
-        return
-    except TypeError:
-        pass
-    import types
-
-    from brax import fluid
-
-    def clip(x, min=None, max=None, *, a_min=None, a_max=None):  # noqa: A002 (numpy's names)
-        return jnp.clip(x, a_min if min is None else min, a_max if max is None else max)
-
-    shim = types.SimpleNamespace(**{k: getattr(jnp, k) for k in dir(jnp) if not k.startswith("__")})
-    shim.clip = clip
-    fluid.jp = shim
-
-
-_patch_brax_fluid_clip()
 
 class Corridor(brax_envs.Env):
     """A small delayed-reward task with directed structure, for positive controls (pure JAX).
@@ -197,6 +174,7 @@ def make_env(
         raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
     validation.check_positive_int("episode_length", episode_length)
     validation.check_positive_int("delay", delay)
+    brax_compat.patch_fluid_clip()  # swimmer's fluid model, on JAX >= 0.10
     env = brax_envs.get_environment(name, backend=backend or ENVIRONMENTS[name], **env_kwargs)
     env = brax_wrappers.EpisodeWrapper(env, episode_length, action_repeat=1)
     return DelayedRewardWrapper(env, delay)
@@ -219,17 +197,6 @@ def training_env(env: brax_envs.Env, num_envs: int) -> brax_envs.Env:
     return brax_wrappers.VmapWrapper(env, batch_size=num_envs)
 
 
-def refresh_reset_states(env: brax_envs.Env, state: brax_envs.State, key: jax.Array) -> brax_envs.State:
-    """Give a :func:`training_env` state new random start states for its auto-reset.
-
-    Brax's ``AutoResetWrapper`` restores ``info['first_pipeline_state']`` and
-    ``info['first_obs']``, fixed at the first ``reset``; this replaces both with a fresh
-    ``env.reset(key)``, leaving the running episodes untouched. Costs one reset of every env.
-    """
-    fresh = env.reset(key)
-    info = {
-        **state.info,
-        "first_pipeline_state": fresh.info["first_pipeline_state"],
-        "first_obs": fresh.info["first_obs"],
-    }
-    return state.replace(info=info)
+#: Moved to :func:`dcnjax.brax_compat.refresh_reset_states` (it edits private fields of Brax's
+#: ``AutoResetWrapper``); this alias stays until its callers use the new name.
+refresh_reset_states = brax_compat.refresh_reset_states

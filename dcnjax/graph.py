@@ -1,7 +1,7 @@
 """The transition graph G of Algorithm 1: a fixed-capacity pytree built from the agent's experience.
 
 States of MuJoCo and Atari are continuous and never repeat, so a node per visited state gives
-disjoint chains, on which M_d is only a re-weighted M_u. Two modes (SPEC, "The graph"):
+disjoint chains, on which M_d is only a re-weighted M_u. Two modes (docs/method.md §1):
 
 * ``mode="abstract"`` (default): a fixed number n of abstract nodes. Every state goes to a node
   by a jit-able assignment, ``assignment="simhash"`` (random-hyperplane hashing: node = the

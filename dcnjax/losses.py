@@ -1,4 +1,4 @@
-"""The DCN training loss of eqs. 14–16 (SPEC item 6)."""
+"""The DCN training loss of eqs. 14–16 (docs/method.md §6)."""
 
 from __future__ import annotations
 

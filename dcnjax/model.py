@@ -1,4 +1,4 @@
-"""The two-layer graph convolution network of eq. 13 (SPEC item 5)."""
+"""The two-layer graph convolution network of eq. 13 (docs/method.md §5)."""
 
 from __future__ import annotations
 

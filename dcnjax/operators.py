@@ -14,16 +14,14 @@ import jax
 import jax.numpy as jnp
 
 from dcnjax import validation
-from dcnjax.pagerank import PageRankResult, fill_dangling_rows, pagerank, pagerank_solve
+from dcnjax.pagerank import PageRankOptions, PageRankResult, fill_dangling_rows, pagerank, pagerank_solve
 
 DigraphVariant = Literal["self_loops", "teleport"]
-PageRankSolver = Literal["power", "solve"]
 DIGRAPH_VARIANTS: tuple[str, ...] = ("self_loops", "teleport")
-PAGERANK_SOLVERS: tuple[str, ...] = ("power", "solve")
 
 
 def random_walk_with_self_loops(A: jax.Array) -> jax.Array:
-    """P̃ = D̃⁻¹ (A + I), D̃ = diag(row sums of A + I) (SPEC item 1, eq. 11's P̃).
+    """P̃ = D̃⁻¹ (A + I), D̃ = diag(row sums of A + I) (docs/method.md §2, eq. 11's P̃).
 
     Every row has the self-loop's weight 1, so P̃ is row-stochastic with no dangling rows.
     """
@@ -43,7 +41,7 @@ def teleport_matrix(P: jax.Array, mu) -> jax.Array:
 
 
 def symmetrized_operator(P: jax.Array, pi: jax.Array) -> jax.Array:
-    """½ (Π^½ P Π^-½ + Π^-½ Pᵀ Π^½), Π = diag(ξ)/‖ξ‖₁ (SPEC item 3, eqs. 10–11).
+    """½ (Π^½ P Π^-½ + Π^-½ Pᵀ Π^½), Π = diag(ξ)/‖ξ‖₁ (docs/method.md §3, eqs. 10–11).
 
     Entry (i, j) of ``B = Π^½ P Π^-½`` is ``√ξ_i P_ij / √ξ_j``, and the second term is ``Bᵀ``,
     so the result is ``(B + Bᵀ)/2``: symmetric by construction. ξ must be strictly positive
@@ -56,18 +54,14 @@ def symmetrized_operator(P: jax.Array, pi: jax.Array) -> jax.Array:
 
 def digraph_operator_and_pagerank(
     A: jax.Array,
-    mu: float | jax.Array = 0.01,
+    options: PageRankOptions = PageRankOptions(),
     *,
     variant: DigraphVariant = "self_loops",
-    solver: PageRankSolver = "power",
-    tol: float = 1e-6,
-    max_iters: int = 10_000,
-    check_every: int = 8,
     init: jax.Array | None = None,
 ) -> tuple[jax.Array, PageRankResult]:
     """The PageRank digraph operator M_d and the PageRank result it was built from.
 
-    ``variant="self_loops"`` (default, SPEC item 3, eq. 11): P̃ = D̃⁻¹(A + I), ξ = PageRank of
+    ``variant="self_loops"`` (default, docs/method.md §3, eq. 11): P̃ = D̃⁻¹(A + I), ξ = PageRank of
     P̃ with teleport μ, and M_d = ½(Π^½ P̃ Π^-½ + Π^-½ P̃ᵀ Π^½). The teleport makes ξ unique and
     positive; the operator itself propagates along observed (and self-loop) edges only.
 
@@ -75,55 +69,42 @@ def digraph_operator_and_pagerank(
     uniform) and M_d = ½(Π^½ P_pr Π^-½ + Π^-½ P_prᵀ Π^½), whose Laplacian I − M_d is eq. 10. Here
     ξ is exactly stationary for the propagated matrix, so M_d √ξ = √ξ; the operator is dense.
 
-    ``solver`` picks :func:`~dcnjax.pagerank` (power iteration; ``tol``, ``max_iters``,
-    ``check_every`` and the warm start ``init`` apply) or :func:`~dcnjax.pagerank_solve` (direct, O(n³)).
+    ``options`` (:class:`~dcnjax.pagerank.PageRankOptions`) sets μ and the solver:
+    :func:`~dcnjax.pagerank` (power iteration, warm-started from ``init``) or
+    :func:`~dcnjax.pagerank_solve` (direct, O(n³)).
 
     Returns:
       ``(M_d, pagerank_result)``; no gradient flows through either (the operator is a function
       of the graph, not of network parameters).
     """
     validation.check_adjacency("A", A)
-    validation.check_open_unit_interval("mu", mu)
     validation.check_choice("variant", variant, DIGRAPH_VARIANTS)
-    validation.check_choice("solver", solver, PAGERANK_SOLVERS)
     A = jax.lax.stop_gradient(jnp.asarray(A, jnp.result_type(A, jnp.float32)))
     if variant == "self_loops":
         P = random_walk_with_self_loops(A)
     else:
         P = random_walk(A)
-    if solver == "power":
-        result = pagerank(P, mu, tol=tol, max_iters=max_iters, init=init, check_every=check_every)
+    mu = options.mu
+    if options.solver == "power":
+        result = pagerank(P, mu, tol=options.tol, max_iters=options.max_iters, init=init, check_every=options.check_every)
     else:
         result = pagerank_solve(P, mu)
     propagated = P if variant == "self_loops" else teleport_matrix(P, mu)
     return symmetrized_operator(propagated, result.pi), result
 
 
-def digraph_operator(
-    A: jax.Array,
-    mu: float | jax.Array = 0.01,
-    *,
-    variant: DigraphVariant = "self_loops",
-    solver: PageRankSolver = "power",
-    tol: float = 1e-6,
-    max_iters: int = 10_000,
-    check_every: int = 8,
-    init: jax.Array | None = None,
-) -> jax.Array:
-    """Dense PageRank digraph operator M_d of eq. 11 (SPEC item 3).
+def digraph_operator(A: jax.Array, options: PageRankOptions = PageRankOptions(), **kwargs) -> jax.Array:
+    """Dense PageRank digraph operator M_d of eq. 11 (docs/method.md §3).
 
     M_d = ½ (Π^½ P̃ Π^-½ + Π^-½ P̃ᵀ Π^½), P̃ = D̃⁻¹(A + I), Π = diag(ξ)/‖ξ‖₁ with ξ the PageRank
-    of P̃ (teleport μ). Symmetric. See :func:`digraph_operator_and_pagerank` for the arguments
-    and for ``variant="teleport"`` (eq. 10's teleport-inside form).
+    of P̃ (teleport μ). Symmetric. The arguments are :func:`digraph_operator_and_pagerank`'s
+    (which also gives ``variant="teleport"``, eq. 10's teleport-inside form).
     """
-    return digraph_operator_and_pagerank(
-        A, mu, variant=variant, solver=solver, tol=tol, max_iters=max_iters,
-        check_every=check_every, init=init,
-    )[0]
+    return digraph_operator_and_pagerank(A, options, **kwargs)[0]
 
 
 def gcn_operator(A: jax.Array) -> jax.Array:
-    """Dense undirected GCN operator M_u = D^-½ (A + Aᵀ + I) D^-½ (SPEC item 4, Kipf & Welling).
+    """Dense undirected GCN operator M_u = D^-½ (A + Aᵀ + I) D^-½ (docs/method.md §4, Kipf & Welling).
 
     D = diag(row sums of A + Aᵀ + I). Direction is discarded by the symmetrisation; this is
     the φ_GCN baseline's operator.

@@ -1,4 +1,4 @@
-"""PageRank: the stationary distribution of the teleporting random walk (SPEC item 2, seed §4.1).
+"""PageRank: the stationary distribution of the teleporting random walk (docs/method.md §2, seed §4.1).
 
 For a row-stochastic ``P`` (n×n) and teleport probability ``μ`` the PageRank chain is
 
@@ -21,7 +21,8 @@ Two solvers share one result type:
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import dataclasses
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,33 @@ from jax.experimental import sparse
 from dcnjax import validation
 
 _HIGHEST = jax.lax.Precision.HIGHEST
+
+PageRankSolver = Literal["power", "solve"]
+PAGERANK_SOLVERS: tuple[str, ...] = ("power", "solve")
+
+
+@dataclasses.dataclass(frozen=True)
+class PageRankOptions:
+    """How the PageRank ξ of an operator is computed (hashable; validated on construction)."""
+
+    mu: float = 0.01
+    """Teleport probability μ in (0, 1) (seed Table 1: 0.01)."""
+    solver: PageRankSolver = "power"
+    """"power": power iteration (warm-startable); "solve": direct linear solve, O(n³)."""
+    tol: float = 1e-6
+    """Power iteration: L1 tolerance between iterates."""
+    max_iters: int = 10_000
+    """Power iteration: step cap."""
+    check_every: int = 8
+    """Power iteration: steps per convergence test."""
+
+    def __post_init__(self):
+        validation.check_open_unit_interval("mu", self.mu)
+        validation.check_choice("solver", self.solver, PAGERANK_SOLVERS)
+        validation.check_positive_int("max_iters", self.max_iters)
+        validation.check_positive_int("check_every", self.check_every)
+        if not self.tol > 0:
+            raise ValueError(f"tol must be > 0, got {self.tol!r}")
 
 
 class PageRankResult(NamedTuple):
@@ -81,11 +109,11 @@ def walk(P: jax.Array | sparse.BCOO):
 
     Dense ``P`` is transposed once, behind an optimisation barrier so that XLA keeps the
     transposed copy instead of folding the transpose back into the product: ``x P`` is then
-    the matrix–vector product ``Pᵀ x``, whose outputs are reductions along contiguous rows:
-    on an H100 at n = 4096 it reads P at 1.2× the bandwidth floor against 3.1× for XLA's
-    vector–matrix kernel (``benchmarks/power_step.py``). The copy costs about two power steps'
-    worth of memory traffic on a GPU, more on a CPU, once per solve, and doubles the dense
-    matrix's memory while the solve runs. A ``BCOO`` ``P`` is used as it is.
+    the matrix–vector product ``Pᵀ x``, whose outputs are reductions along contiguous rows,
+    which reads P closer to the memory-bandwidth floor than XLA's vector–matrix kernel (measured
+    by ``benchmarks/power_step.py``; figures in docs/performance.md). The copy costs one
+    transpose per solve and doubles the dense matrix's memory while the solve runs. A ``BCOO``
+    ``P`` is used as it is.
     """
     if isinstance(P, sparse.BCOO):
         return lambda x: x @ P
@@ -99,7 +127,7 @@ def _teleport(xP: jax.Array, mu) -> jax.Array:
 
 
 def teleport_step(x: jax.Array, P: jax.Array | sparse.BCOO, mu) -> jax.Array:
-    """One application of P_pr to a row vector on the simplex (SPEC item 2).
+    """One application of P_pr to a row vector on the simplex (docs/method.md §2).
 
     ``x (1 − μ) P`` plus the mass that leaves through teleport and dangling rows, ``1 − Σ``,
     spread uniformly: exactly ``x P_pr`` with dangling rows uniform, for ``Σ x = 1``.
@@ -118,7 +146,7 @@ def pagerank(
     init: jax.Array | None = None,
     check_every: int = 8,
 ) -> PageRankResult:
-    """PageRank ξ of ``P_pr = (1 − μ) P + (μ/n) 11ᵀ`` by power iteration (SPEC item 2, §4.1).
+    """PageRank ξ of ``P_pr = (1 − μ) P + (μ/n) 11ᵀ`` by power iteration (docs/method.md §2, seed §4.1).
 
     Iterates :func:`teleport_step` from ``init`` (normalised; uniform if ``None``) until
     ``‖ξ_k − ξ_{k−1}‖₁ ≤ tol`` or ``max_iters`` steps, inside a ``lax.while_loop`` so it runs
@@ -127,8 +155,8 @@ def pagerank(
     a warm start from the previous ξ of a slowly changing graph needs far fewer.
 
     Each trip of the loop runs ``check_every`` steps and tests the stopping rule once, after
-    the last of them: on a GPU the loop's condition costs a device-to-host round trip (tens of
-    µs, more than a step at n = 4096), so testing every step would make the loop latency-bound.
+    the last of them: on a GPU the loop's condition costs a device-to-host round trip, which can
+    exceed a step's cost, so testing every step would make the loop latency-bound.
     The result is then the first ``k`` in ``check_every, 2·check_every, …`` (or ``max_iters``)
     at which the rule holds: at most ``check_every − 1`` extra steps, each of which only
     shrinks the error. With ``check_every >= max_iters`` there is no loop at all: exactly
@@ -193,7 +221,7 @@ def pagerank(
 
 
 def pagerank_solve(P: jax.Array, mu: float | jax.Array) -> PageRankResult:
-    """PageRank ξ by the direct linear solve ``(I − (1 − μ) P̂ᵀ) ξᵀ = (μ/n) 1`` (SPEC item 2).
+    """PageRank ξ by the direct linear solve ``(I − (1 − μ) P̂ᵀ) ξᵀ = (μ/n) 1`` (docs/method.md §2).
 
     ``P̂`` is ``P`` with dangling (all-zero) rows replaced by the uniform row, which makes the
     system the exact fixed point of :func:`teleport_step`. The matrix is a non-singular

@@ -1,7 +1,7 @@
 """Resumable training runs: a config's seeds trained in chunks, checkpointed between them.
 
 :class:`ResumableRun` compiles two programs for one config and a list of seeds — ``init``
-(``vmap`` of :func:`~dcnjax.ppo.make_trainer`'s ``init``) and ``run`` (``length`` iterations from
+(``vmap`` of :func:`~dcnjax.trainer.make_trainer`'s ``init``) and ``run`` (``length`` iterations from
 a traced start, the same for every chunk) — then trains chunk by chunk, writing a
 :class:`~dcnjax.checkpoint.Checkpointer` checkpoint after each. Started on a folder that holds a
 checkpoint, it continues from the newest one. Because every chunk runs the same compiled
@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dcnjax import checkpoint, compilation, health, ppo
+from dcnjax import checkpoint, compilation, health, trainer
 from dcnjax.config import TrainConfig
 
 
@@ -32,7 +32,7 @@ class ResumableRun:
     checkpoint in ``directory`` after each (see the module docstring).
 
     ``progress`` is the trainer's per-iteration host callback; ``env`` replaces the config's
-    environment (as in :func:`~dcnjax.ppo.make_trainer`); ``meta`` is stored with every
+    environment (as in :func:`~dcnjax.trainer.make_trainer`); ``meta`` is stored with every
     checkpoint (e.g. the run's identity).
     """
 
@@ -50,11 +50,11 @@ class ResumableRun:
         if not (isinstance(every, int) and every >= 1):
             raise ValueError(f"checkpoint interval must be an integer >= 1, got {every!r}")
         self.config, self.seeds = config, list(seeds)
-        self.trainer = ppo.make_trainer(config, env=env, progress=progress)
+        self.trainer = trainer.make_trainer(config, env=env, progress=progress)
         self.length = min(every, self.trainer.num_iterations)
         self.checkpointer = checkpoint.Checkpointer(directory)
         self.meta = dict(meta or {})
-        self.keys = ppo.seed_keys(self.seeds)
+        self.keys = trainer.seed_keys(self.seeds)
         self.run_s = 0.0  # seconds of training so far, set by execute
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)

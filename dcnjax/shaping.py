@@ -1,4 +1,4 @@
-"""The potential Φ and the shaping reward F = γΦ(s') − Φ(s) (SPEC item 7, eqs. 7–9).
+"""The potential Φ and the shaping reward F = γΦ(s') − Φ(s) (docs/method.md §8–§9, eqs. 7–9).
 
 The public entry points, ``dcnjax.potential(params, graph, s)`` and
 ``dcnjax.shape(params, graph, s, s_next)``, run the whole chain: operator of the graph (PageRank
@@ -22,8 +22,12 @@ import jax
 import jax.numpy as jnp
 import optax
 
+import tyro
+
 from dcnjax import validation
 from dcnjax.graph import (
+    ASSIGNMENTS,
+    GRAPH_MODES,
     LABEL_MODES,
     LABEL_SOURCES,
     TransitionGraph,
@@ -35,81 +39,110 @@ from dcnjax.graph import (
 )
 from dcnjax.losses import DCNLoss, dcn_loss
 from dcnjax.model import DCN
-from dcnjax.operators import (
-    DIGRAPH_VARIANTS,
-    PAGERANK_SOLVERS,
-    digraph_operator_and_pagerank,
-    gcn_operator,
-)
-from dcnjax.pagerank import PageRankResult
+from dcnjax.operators import DIGRAPH_VARIANTS, digraph_operator_and_pagerank, gcn_operator
+from dcnjax.pagerank import PageRankOptions, PageRankResult
 
 OPERATORS: tuple[str, ...] = ("dcn", "gcn")
 POTENTIALS: tuple[str, ...] = ("beta", "alpha_beta")
+GRAPH_STATISTICS: tuple[str, ...] = ("running", "frozen")
+POTENTIAL_CONTROLS: tuple[str, ...] = ("none", "shuffled", "constant")
 
 
 @dataclasses.dataclass(frozen=True)
 class ShapingConfig:
     """Every choice of the shaping method (hashable, so usable as a static jit argument).
 
-    Attributes:
-      operator: ``"dcn"`` (PageRank digraph operator M_d, φ_DCN) or ``"gcn"`` (M_u, φ_GCN).
-      mu: PageRank teleport μ (Table 1: 0.01). Only the teleport: the seed's Algorithm 1 also
-        writes μ for the advantage mix, which is δ here (see the README).
-      variant: ``"self_loops"`` (eq. 11, default) or ``"teleport"`` (eq. 10's P_pr inside M_d).
-      solver: PageRank by ``"power"`` iteration (warm-startable) or direct ``"solve"``.
-      tol, max_iters: power-iteration tolerance (L1) and cap.
-      check_every: power steps per convergence test (see :func:`~dcnjax.pagerank`).
-      binary_edges: build operators and Ã from the 0/1 edge pattern instead of counts.
-      potential: ``"beta"`` (Φ = φ class 1, the default) or ``"alpha_beta"`` (eq. 9,
-        Φ = α·β with α = ξ / max ξ the forward visitation and β the network output).
-      eta: weight η of the propagation loss (Table 1's λ: 10).
-      hidden, classes: network widths (64 and 2).
-      label_source: label each node by its mean return-to-go (``"return"``) or mean reward
-        (``"reward"``); see :func:`~dcnjax.graph.node_labels`.
-      label_mode: how those values become labels in [0, 1] (``"rank"``, ``"minmax"``,
-        ``"positive"``).
-      label_prior: visits' worth of shrinkage of each node's value towards the overall mean.
-      label_min_visits: visits a node needs to be labelled.
+    The first fields define the potential that :func:`shape` and :func:`potential` read; the
+    rest say how the trainer (:mod:`dcnjax.trainer`) builds the graph, fits the DCN and uses F.
+    The seed paper's Table 1 sets μ = 0.01, η (its λ) = 10 and δ = 0.9.
     """
 
-    operator: Literal["dcn", "gcn"] = "dcn"
-    mu: float = 0.01
+    operator: tyro.conf.Suppress[Literal["dcn", "gcn"]] = "dcn"
+    """"dcn": PageRank digraph operator M_d (φ_DCN); "gcn": undirected M_u (φ_GCN). Set by --methods."""
     variant: Literal["self_loops", "teleport"] = "self_loops"
-    solver: Literal["power", "solve"] = "power"
-    tol: float = 1e-6
-    max_iters: int = 10_000
-    check_every: int = 8
+    """M_d's form: eq. 11's self loops, or eq. 10's teleport inside the propagated matrix."""
+    pagerank: PageRankOptions = PageRankOptions()
+    """How ξ is computed: teleport μ and the solver. (Algorithm 1's other μ, the advantage mix, is delta.)"""
     binary_edges: bool = False
+    """Build the operator and Ã from the 0/1 edge pattern instead of visit counts."""
     potential: Literal["beta", "alpha_beta"] = "beta"
+    """Φ = β, the DCN's class-1 probability; or eq. 9's Φ = α·β with α = ξ / max ξ."""
     eta: float = 10.0
+    """Weight η of the propagation loss (eq. 16; Table 1's λ)."""
     hidden: int = 64
+    """Hidden width of the two-layer DCN (eq. 13)."""
     classes: int = 2
+    """Output classes of the DCN (Φ reads class 1)."""
     label_source: Literal["return", "reward"] = "return"
+    """Label each node by its mean return-to-go or its mean reward (dcnjax.graph.node_labels)."""
     label_mode: Literal["rank", "minmax", "positive"] = "rank"
+    """How the nodes' values become labels in [0, 1]."""
     label_prior: float = 10.0
+    """Visits' worth of shrinkage of each node's value towards the overall mean."""
     label_min_visits: float = 10.0
+    """Visits a node needs to be labelled."""
+    graph_nodes: int = 256
+    """Nodes of the transition graph (a power of two for simhash)."""
+    graph_mode: Literal["abstract", "trajectory"] = "abstract"
+    """Nodes are cells of state space (abstract) or the batch's own states (trajectory)."""
+    graph_assignment: Literal["simhash", "centroids"] = "simhash"
+    """How a state finds its node in abstract mode: random-projection signs or nearest centroid."""
+    graph_decay: float = 1.0
+    """Per-iteration decay of the graph's counts (1: none)."""
+    graph_statistics: Literal["running", "frozen"] = "frozen"
+    """Normalise the graph's states by the policy's running statistics, or by a copy frozen after graph_freeze_iteration (a state keeps its node)."""
+    graph_freeze_iteration: int = 10
+    """Iteration after which "frozen" statistics stop following the policy's."""
+    dcn_every: int = 1
+    """Fit the DCN every this many iterations."""
+    dcn_steps: int = 20
+    """Adam steps per DCN fit."""
+    dcn_learning_rate: float = 3e-3
+    """Adam step size of the DCN fit."""
+    label_lambda: float = 1.0
+    """λ of the λ-return that labels a node's return-to-go (1: the window's discounted return, bootstrapped)."""
+    scale: float = 1.0
+    """Multiplies F before it enters the shaped advantage."""
+    delta: float = 0.9
+    """The advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ) (Table 1: 0.9)."""
+    shaped_critic: bool = False
+    """Bootstrap A_Φ from a second critic trained on r + F (off: A_Φ = GAE(r + F; V))."""
+    potential_control: Literal["none", "shuffled", "constant"] = "none"
+    """Negative control: shape with Φ permuted across nodes once per run, or with its mean everywhere."""
 
     def __post_init__(self):
         validation.check_choice("operator", self.operator, OPERATORS)
-        validation.check_open_unit_interval("mu", self.mu)
         validation.check_choice("variant", self.variant, DIGRAPH_VARIANTS)
-        validation.check_choice("solver", self.solver, PAGERANK_SOLVERS)
         validation.check_choice("potential", self.potential, POTENTIALS)
         validation.check_choice("label_source", self.label_source, LABEL_SOURCES)
         validation.check_choice("label_mode", self.label_mode, LABEL_MODES)
+        validation.check_choice("graph_mode", self.graph_mode, GRAPH_MODES)
+        validation.check_choice("graph_assignment", self.graph_assignment, ASSIGNMENTS)
+        validation.check_choice("graph_statistics", self.graph_statistics, GRAPH_STATISTICS)
+        validation.check_choice("potential_control", self.potential_control, POTENTIAL_CONTROLS)
+        if not isinstance(self.pagerank, PageRankOptions):
+            raise ValueError(f"pagerank must be a PageRankOptions, got {self.pagerank!r}")
         for name in ("label_prior", "label_min_visits"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0 and value < float("inf")):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        validation.check_positive_int("max_iters", self.max_iters)
-        validation.check_positive_int("check_every", self.check_every)
-        validation.check_positive_int("hidden", self.hidden)
+        for name in ("hidden", "graph_nodes", "dcn_every", "dcn_steps"):
+            validation.check_positive_int(name, getattr(self, name))
         if not (isinstance(self.classes, int) and self.classes >= 2):
             raise ValueError(f"classes must be an integer >= 2, got {self.classes!r}")
-        if not self.tol > 0:
-            raise ValueError(f"tol must be > 0, got {self.tol!r}")
         if not self.eta >= 0:
             raise ValueError(f"eta must be >= 0, got {self.eta!r}")
+        if not (isinstance(self.dcn_learning_rate, (int, float)) and 0 < self.dcn_learning_rate < float("inf")):
+            raise ValueError(f"dcn_learning_rate must be a positive number, got {self.dcn_learning_rate!r}")
+        if not (isinstance(self.scale, (int, float)) and 0 <= self.scale < float("inf")):
+            raise ValueError(f"scale must be >= 0, got {self.scale!r}")
+        if not (isinstance(self.graph_freeze_iteration, int) and self.graph_freeze_iteration >= 0):
+            raise ValueError(f"graph_freeze_iteration must be an integer >= 0, got {self.graph_freeze_iteration!r}")
+        validation.check_unit_interval("label_lambda", self.label_lambda)
+        validation.check_unit_interval("delta", self.delta)
+        validation.check_unit_interval("graph_decay", self.graph_decay, closed_low=False)
+        if self.graph_mode == "abstract" and self.graph_assignment == "simhash" and self.graph_nodes & (self.graph_nodes - 1):
+            raise ValueError(f"graph_assignment='simhash' needs graph_nodes to be a power of two, got {self.graph_nodes}")
 
     @property
     def model(self) -> DCN:
@@ -131,16 +164,7 @@ def graph_operator(
     """
     A = adjacency(graph, binary=config.binary_edges)
     if config.operator == "dcn":
-        return digraph_operator_and_pagerank(
-            A,
-            config.mu,
-            variant=config.variant,
-            solver=config.solver,
-            tol=config.tol,
-            max_iters=config.max_iters,
-            check_every=config.check_every,
-            init=init,
-        )
+        return digraph_operator_and_pagerank(A, config.pagerank, variant=config.variant, init=init)
     degree = jnp.sum(A + A.T, axis=1) + 1.0
     pi = degree / jnp.sum(degree)
     zero = jnp.asarray(0, jnp.int32)

@@ -22,16 +22,19 @@ import jax
 import numpy as np
 import tyro
 
-from dcnjax import ppo, report
+from dcnjax import cli, provenance, trainer
 from dcnjax import config as config_lib
+from dcnjax import records as records_lib
 
-#: arm -> the TrainConfig fields it changes from the ``control`` preset.
+#: arm -> its changes from the ``control`` preset (as :func:`dcnjax.config.replace` takes them).
 ARMS: dict[str, dict] = {
-    "PPO": dict(shaping="none"),
-    "φ_DCN": dict(shaping="dcn"),
-    "φ_DCN, shuffled Φ": dict(shaping="dcn", potential_control="shuffled"),
-    "φ_DCN, 2 critics, δ 0.9": dict(shaping="dcn", shaped_critic=True, delta=0.9),
-    "φ_DCN, shuffled Φ, 2 critics, δ 0.9": dict(shaping="dcn", shaped_critic=True, delta=0.9, potential_control="shuffled"),
+    "PPO": dict(method="none"),
+    "φ_DCN": dict(method="dcn"),
+    "φ_DCN, shuffled Φ": dict(method="dcn", shaping=dict(potential_control="shuffled")),
+    "φ_DCN, 2 critics, δ 0.9": dict(method="dcn", shaping=dict(shaped_critic=True, delta=0.9)),
+    "φ_DCN, shuffled Φ, 2 critics, δ 0.9": dict(
+        method="dcn", shaping=dict(shaped_critic=True, delta=0.9, potential_control="shuffled")
+    ),
 }
 
 
@@ -47,16 +50,16 @@ class Args:
 
 def main(args: Args) -> Path:
     if args.seeds < 1:
-        raise SystemExit("error: --seeds must be >= 1")
+        raise cli.fail("--seeds must be >= 1")
     out = args.out or Path("runs") / f"positive_control-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     out.mkdir(parents=True, exist_ok=True)
-    info, command = report.environment_info(), report.command_line()
+    info, command = provenance.environment_info(), provenance.command_line()
     seeds = list(range(args.seeds))
     base = config_lib.preset("control")
     areas, records = {}, []
     for arm, changes in ARMS.items():
-        cfg = dataclasses.replace(base, **changes)
-        _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(ppo.seed_keys(seeds))
+        cfg = config_lib.replace(base, **changes)
+        _, metrics = jax.jit(jax.vmap(trainer.make_train(cfg)))(trainer.seed_keys(seeds))
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
         areas[arm] = np.nanmean(metrics["true_return"], axis=1)
         late = slice(cfg.num_iterations // 2, None)
@@ -65,7 +68,7 @@ def main(args: Args) -> Path:
                      "true_returns": metrics["true_return"][i], "config": dataclasses.asdict(cfg),
                      "command": command, **info} for i, seed in enumerate(seeds)]
         print(f"{arm}: area {areas[arm].mean():.1f}", flush=True)
-    report.append_records(out / "results.jsonl", records)
+    records_lib.append_records(out / "results.jsonl", records)
     lines = ["| arm | mean true return over the run | gain over PPO (paired) | seeds better than PPO | Spearman(Φ, return), 2nd half |",
              "|---|---|---|---|---|"]
     for arm in ARMS:
@@ -77,7 +80,7 @@ def main(args: Args) -> Path:
             f"seeds); {base.total_steps:,} steps a run; `control` preset; device {info['device']}; jax "
             f"{info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nGain: mean ± standard error "
             f"over seeds of the arm's area minus PPO's with the same seed.\n\n" + "\n".join(lines) + "\n")
-    report.write_atomic(out / "table.md", text)
+    records_lib.write_atomic(out / "table.md", text)
     print(text)
     return out
 

@@ -3,8 +3,8 @@
     python experiments/shaping_signal.py                       # hopper, cpu preset, dev seeds 0 and 1
     python experiments/shaping_signal.py --variants defaults "shuffled Φ" --env walker2d
 
-Runs each named variant of :data:`VARIANTS` (a method and the ``TrainConfig`` fields it
-changes from the preset) for ``--seeds`` development seeds in one vmapped program and reports
+Runs each named variant of :data:`VARIANTS` (a method and the config fields it changes from
+the preset and flags, as :func:`dcnjax.config.replace` takes them) for ``--seeds`` development seeds in one vmapped program and reports
 the shaping diagnostics of :mod:`dcnjax.diagnostics` at the end of the run (mean over the last
 10% of iterations): how large F is against the reward PPO learns from, how much of the shaped
 advantage comes from F, and whether Φ orders the nodes like their returns. The first variants
@@ -21,36 +21,37 @@ import dataclasses
 import datetime
 import time
 from pathlib import Path
+from typing import Annotated
 
 import jax
 import numpy as np
-import tyro
 
-from dcnjax import diagnostics, ppo, report
+from dcnjax import cli, diagnostics, provenance, tables, trainer
 from dcnjax import config as config_lib
+from dcnjax import records as records_lib
 
-#: The settings of the first releases, before reward normalisation and return labels.
-FIRST_RELEASE = dict(
-    normalize_rewards=False, label_source="reward", label_mode="minmax", label_prior=0.0, label_min_visits=0.0,
-    graph_statistics="running", dcn_steps=10, dcn_learning_rate=1e-3, shaped_critic=True,
-)
+#: The DCN fit and critic of the first releases.
+_FIRST_FIT = dict(dcn_steps=10, dcn_learning_rate=1e-3, shaped_critic=True)
+#: The labels and graph statistics of the first releases, before return labels.
+_FIRST_LABELS = dict(label_source="reward", label_mode="minmax", label_prior=0.0, label_min_visits=0.0,
+                     graph_statistics="running")
 _LADDER = [
-    ("first release", FIRST_RELEASE),
-    ("+ reward normalisation", dict(FIRST_RELEASE, normalize_rewards=True)),
-    ("+ return labels", dict(graph_statistics="running", dcn_steps=10, dcn_learning_rate=1e-3, shaped_critic=True)),
-    ("+ frozen graph statistics", dict(dcn_steps=10, dcn_learning_rate=1e-3, shaped_critic=True)),
-    ("+ DCN fit 20 steps at 3e-3", dict(shaped_critic=True)),
+    ("first release", dict(normalize_rewards=False, shaping=dict(_FIRST_LABELS, **_FIRST_FIT))),
+    ("+ reward normalisation", dict(shaping=dict(_FIRST_LABELS, **_FIRST_FIT))),
+    ("+ return labels", dict(shaping=dict(graph_statistics="running", **_FIRST_FIT))),
+    ("+ frozen graph statistics", dict(shaping=_FIRST_FIT)),
+    ("+ DCN fit 20 steps at 3e-3", dict(shaping=dict(shaped_critic=True))),
     ("defaults (+ one critic)", {}),
 ]
-#: name -> (method, TrainConfig fields changed from the preset).
+#: name -> (method, config changes from the preset, as dcnjax.config.replace takes them).
 VARIANTS: dict[str, tuple[str, dict]] = {
     **{name: ("dcn", changes) for name, changes in _LADDER},
-    "η = 1": ("dcn", dict(eta=1.0)),
-    "graph decay 0.95": ("dcn", dict(graph_decay=0.95)),
-    "centroid nodes": ("dcn", dict(graph_assignment="centroids")),
-    "label λ = 0.95": ("dcn", dict(label_lambda=0.95)),
-    "shuffled Φ": ("dcn", dict(potential_control="shuffled")),
-    "constant Φ": ("dcn", dict(potential_control="constant")),
+    "η = 1": ("dcn", dict(shaping=dict(eta=1.0))),
+    "graph decay 0.95": ("dcn", dict(shaping=dict(graph_decay=0.95))),
+    "centroid nodes": ("dcn", dict(shaping=dict(graph_assignment="centroids"))),
+    "label λ = 0.95": ("dcn", dict(shaping=dict(label_lambda=0.95))),
+    "shuffled Φ": ("dcn", dict(shaping=dict(potential_control="shuffled"))),
+    "constant Φ": ("dcn", dict(shaping=dict(potential_control="constant"))),
     "φ_GCN defaults": ("gcn", {}),
 }
 
@@ -62,65 +63,64 @@ class Args:
     env: str = "hopper"
     """Environment."""
     preset: str = "cpu"
-    """Hyper-parameter preset (cpu, brax, seed)."""
+    """Hyper-parameter preset (cpu, brax, paper, control); the flags below override it."""
     variants: tuple[str, ...] = tuple(VARIANTS)
     """Variants to run (names of VARIANTS), in order."""
     seeds: int = 2
     """Development seeds per variant (0, 1, ...), trained together in one vmapped program."""
-    total_steps: int | None = None
-    """Agent steps per run (default: the preset's)."""
     out: Path | None = None
     """Output folder (default: runs/shaping_signal-<time>)."""
+    config: Annotated[config_lib.TrainConfig, cli.FLAT] = config_lib.PRESETS["cpu"]
+    """The configuration every variant starts from."""
 
 
 def main(args: Args) -> Path:
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
-        raise SystemExit(f"error: unknown variant(s) {unknown}; valid: {list(VARIANTS)}")
+        raise cli.fail(f"unknown variant(s) {unknown}; valid: {list(VARIANTS)}")
     if args.seeds < 1:
-        raise SystemExit("error: --seeds must be >= 1")
-    budget = {} if args.total_steps is None else {"total_steps": args.total_steps}
+        raise cli.fail("--seeds must be >= 1")
     try:
-        configs = {name: config_lib.preset(args.preset, env=args.env, shaping=VARIANTS[name][0], **budget,
-                                           **VARIANTS[name][1]) for name in args.variants}
+        configs = {name: config_lib.replace(args.config, env=args.env, method=VARIANTS[name][0], **VARIANTS[name][1])
+                   for name in args.variants}
     except ValueError as e:
-        raise SystemExit(f"error: {e}") from None
+        raise cli.fail(str(e)) from None
     out = args.out or Path("runs") / f"shaping_signal-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     out.mkdir(parents=True, exist_ok=True)
-    info, command = report.environment_info(), report.command_line()
+    info, command = provenance.environment_info(), provenance.command_line()
     seeds = list(range(args.seeds))
-    keys = ppo.seed_keys(seeds)
+    keys = trainer.seed_keys(seeds)
     print(f"device {info['device']}, jax {info['versions']['jax']}; {len(configs)} variants; writing to {out}")
     records = []
     kept = ("env_steps", "true_return", "potential_std", "return_std", *diagnostics.NAMES)
     for name, cfg in configs.items():
         t0 = time.perf_counter()
-        _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(keys)
+        _, metrics = jax.jit(jax.vmap(trainer.make_train(cfg)))(keys)
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
         seconds = time.perf_counter() - t0
         batch = [{
-            "variant": name, "env": args.env, "method": cfg.shaping, "seed": seed, "changes": VARIANTS[name][1],
-            "final_return": report.final_return(metrics["true_return_sum"][i], metrics["episodes"][i]),
-            "diagnostics": report.final_diagnostics({k: v[i] for k, v in metrics.items()}),
+            "variant": name, "env": args.env, "method": cfg.method, "seed": seed, "changes": VARIANTS[name][1],
+            "final_return": tables.final_return(metrics["true_return_sum"][i], metrics["episodes"][i]),
+            "diagnostics": tables.final_diagnostics({k: v[i] for k, v in metrics.items()}),
             "metrics": {k: metrics[k][i] for k in kept}, "seconds": seconds,
             "config": dataclasses.asdict(cfg), "command": command, **info,
         } for i, seed in enumerate(seeds)]
-        report.append_records(out / "results.jsonl", batch)
+        records_lib.append_records(out / "results.jsonl", batch)
         records += batch
         d = batch[0]["diagnostics"]
         print(f"{name}: {seconds:.0f} s (compile included); seed {seeds[0]}: F/r {d['shaping_to_reward_std']:.3f}, "
               f"F in A_Φ {d['shaping_advantage_share']:.3f}, Spearman {d['potential_return_spearman']:.3f}", flush=True)
-    table = report.diagnostics_table(records, row=("variant", "method"), with_return=True)
+    table = tables.diagnostics_table(records, row=("variant", "method"), with_return=True)
     text = (f"# Shaping diagnostics by design choice: {args.env}, {args.preset} preset\n\n"
             f"Command: `{command}`  \nSeeds {seeds} (development seeds); {configs[args.variants[0]].total_steps:,} "
             f"steps a run; device {info['device']}; jax {info['versions']['jax']}; dcnjax commit "
-            f"{info['commit'] or 'unknown'}.  \n{report.DIAGNOSTICS_NOTE} The last column is the mean "
+            f"{info['commit'] or 'unknown'}.  \n{tables.DIAGNOSTICS_NOTE} The last column is the mean "
             f"final true return over the seeds (not a comparison: two seeds, and not what these runs tune).\n\n"
             + table)
-    report.write_atomic(out / "table.md", text)
+    records_lib.write_atomic(out / "table.md", text)
     print(text)
     return out
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args, description=__doc__.split("\n")[0]))

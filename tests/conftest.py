@@ -1,10 +1,19 @@
 """Shared fixtures: small graphs of the families the PageRank tests sweep, and a float64 switch."""
 
 import contextlib
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+
+# The repository root, so that tests import the benchmarks' helpers as ``benchmarks.<name>``
+# however pytest is started (``python -m pytest`` puts the working directory on the path,
+# ``pytest`` does not).
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
 
 @contextlib.contextmanager

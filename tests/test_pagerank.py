@@ -1,4 +1,4 @@
-"""PageRank (SPEC item 2) against an eigenvector reference, the linear solve and networkx."""
+"""PageRank (docs/method.md §2) against an eigenvector reference, the linear solve and networkx."""
 
 import math
 

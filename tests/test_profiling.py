@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dcnjax import ppo, profiling
+from benchmarks import profiling
+from dcnjax import ppo
 from test_trainer import FAST
 
 

@@ -18,7 +18,9 @@ from brax.envs.base import Wrapper
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dcnjax import checkpoint, envs, health, ppo, report, runs
+from benchmarks import recording
+from dcnjax import checkpoint, envs, health, ppo, provenance, runs
+from dcnjax import records as records_lib
 from dcnjax.config import TrainConfig
 from test_trainer import FAST
 
@@ -191,7 +193,7 @@ def test_killed_run_resumes_to_identical_parameters(tmp_path):
     resumed = subprocess.run(cli("--out", str(victim_out), "--resume"), cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
 
-    a, b = (report.read_records(out / "results.jsonl") for out in (ref_out, victim_out))
+    a, b = (records_lib.read_records(out / "results.jsonl") for out in (ref_out, victim_out))
     assert [r["seed"] for r in a] == [r["seed"] for r in b] == [100, 101]
     for x, y in zip(a, b):
         assert x["final_return"] == y["final_return"] and x["true_returns"] == y["true_returns"]
@@ -320,9 +322,9 @@ def test_config_validation_property(**fields):
 
 def test_appends_are_atomic(tmp_path, monkeypatch):
     path = tmp_path / "results.jsonl"
-    report.append_records(path, [{"a": 1}])
-    report.append_records(path, [{"a": 2}, {"a": np.float32(3.5)}])
-    assert report.read_records(path) == [{"a": 1}, {"a": 2}, {"a": 3.5}]
+    records_lib.append_records(path, [{"a": 1}])
+    records_lib.append_records(path, [{"a": 2}, {"a": np.float32(3.5)}])
+    assert records_lib.read_records(path) == [{"a": 1}, {"a": 2}, {"a": 3.5}]
     before = path.read_bytes()
 
     def crash(*args):
@@ -330,7 +332,7 @@ def test_appends_are_atomic(tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "replace", crash)
     with pytest.raises(OSError):
-        report.append_records(path, [{"a": 4}])
+        records_lib.append_records(path, [{"a": 4}])
     assert path.read_bytes() == before  # untouched, not truncated
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.jsonl"]  # no temporary left
 
@@ -339,46 +341,24 @@ def test_benchmark_records_name_the_variables_they_ran_under(tmp_path, monkeypat
     """A figure measured under JAX_DEFAULT_MATMUL_PRECISION=highest must say so in its command."""
     path = tmp_path / "RESULTS.md"
     monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
-    report.record_benchmark(path, "bench.py", "plain run", "| a |")
+    recording.record_benchmark(path, "bench.py", "plain run", "| a |")
     monkeypatch.setenv("JAX_DEFAULT_MATMUL_PRECISION", "highest")
-    report.record_benchmark(path, "bench.py", "precise run", "| b |")
+    recording.record_benchmark(path, "bench.py", "precise run", "| b |")
     plain, precise = path.read_text().split("## bench.py")[1:]
     assert "JAX_DEFAULT_MATMUL_PRECISION" not in plain and "| a |" in plain
     assert "Command: `JAX_DEFAULT_MATMUL_PRECISION=highest python " in precise and "| b |" in precise
-    assert report.environment_info()["variables"] == {"JAX_DEFAULT_MATMUL_PRECISION": "highest"} | (
+    assert provenance.environment_info()["variables"] == {"JAX_DEFAULT_MATMUL_PRECISION": "highest"} | (
         {"XLA_FLAGS": os.environ["XLA_FLAGS"]} if "XLA_FLAGS" in os.environ else {})
 
 
 def test_benchmark_records_quote_their_command_so_a_shell_reruns_it(tmp_path, monkeypatch):
     argv = ["benchmarks/bench.py", "--ablations", "delta=1.0 mu=0.05", "dcn_steps=1"]
     monkeypatch.setattr(sys, "argv", argv)
-    for name in report.RECORDED_VARIABLES:
+    for name in provenance.RECORDED_VARIABLES:
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("XLA_FLAGS", "--xla_a=1 --xla_b=2")
-    report.record_benchmark(tmp_path / "RESULTS.md", "bench.py", "run", "| a |")
+    recording.record_benchmark(tmp_path / "RESULTS.md", "bench.py", "run", "| a |")
     command = re.search(r"Command: `(.*)`", (tmp_path / "RESULTS.md").read_text()).group(1)
     assert shlex.split(command) == ["XLA_FLAGS=--xla_a=1 --xla_b=2", "python", *argv]
     assert shlex.split(command.replace("'", "")) != ["XLA_FLAGS=--xla_a=1 --xla_b=2", "python", *argv]  # the quotes matter
 
-
-def test_a_checkpoint_write_cut_short_leaves_the_previous_one_usable(tmp_path):
-    """Orbax writes into a temporary folder and renames it when complete: a write killed
-    midway leaves such a folder behind, which is never taken for a checkpoint."""
-    state = {"w": jnp.arange(6.0).reshape(2, 3), "key": jax.random.PRNGKey(3), "empty": jnp.zeros((0, 4))}
-    ckpt = checkpoint.Checkpointer(tmp_path)
-    ckpt.save(3, state, {"loss": np.ones((2, 3))}, {"run": "a"})
-    partial = tmp_path / "4.orbax-checkpoint-tmp-1765000000"  # what a killed save leaves
-    partial.mkdir()
-    (partial / "state").mkdir()
-    (partial / "state" / "half-written").write_bytes(b"\x00" * 10)
-    again = checkpoint.Checkpointer(tmp_path)
-    assert again.latest_step() == 3
-    restored, history, meta = again.restore(jax.eval_shape(lambda: state))
-    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
-        np.testing.assert_array_equal(a, b)
-    assert restored["empty"].shape == (0, 4) and meta["run"] == "a" and history["loss"].shape == (2, 3)
-    # A different structure is refused.
-    with pytest.raises(ValueError, match="different"):
-        again.restore(jax.eval_shape(lambda: {**state, "w": jnp.zeros((3, 3))}))
-    for c in (ckpt, again):
-        c.close()

@@ -1,7 +1,7 @@
 """Benchmark: PageRank + digraph operator M_d + the DCN's forward/backward, dense, by graph size.
 
-    python benchmarks/operator.py                       # sizes 256 1024 2048 on CPU
-    python benchmarks/operator.py --sizes 256 1024 4096 16384   # on a GPU
+    python benchmarks/operator_speed.py                               # sizes 256 1024 2048 on CPU
+    python benchmarks/operator_speed.py --sizes 256 1024 4096 16384   # on a GPU
 
 For each n: PageRank cold start and warm start (after a few more transitions) — milliseconds
 and iterations — the operator built from ξ, and one forward+backward of the eq.-13 network with
@@ -26,10 +26,11 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 from jax.experimental import sparse
+from recording import record_benchmark
 from timing import bandwidths, timed
 
 import dcnjax
-from dcnjax import report
+from dcnjax import provenance
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
@@ -117,7 +118,7 @@ def baseline_times(A: np.ndarray, mu: float, tol: float, repeats: int) -> tuple[
 def main(args: Args) -> None:
     for n in args.sizes:
         dcnjax.validation.check_positive_int("size", n)
-    info = report.environment_info()
+    info = provenance.environment_info()
     on_cpu = jax.devices()[0].platform == "cpu"
     copy_bw, read_bw = bandwidths(args.repeats)
     bandwidth = max(copy_bw, read_bw)
@@ -191,8 +192,8 @@ def main(args: Args) -> None:
             f"| {r['each_ms']:.3f} ({r['each_iters']}) | {' / '.join(f'{ms:.3f}' for ms in r['sparse_ms'])} "
             f"| {r['build_ms']:.3f} | {r['dcn_ms']:.3f} | {fmt(r['nx_ms'], '.1f')} | {fmt(r['scipy_ms'], '.1f')} |"
         )
-    report.record_benchmark(
-        RESULTS, "operator.py",
+    record_benchmark(
+        RESULTS, "operator_speed.py",
         f"μ = {args.mu}, tol = {args.tol}, convergence tested every {args.check_every} steps; "
         f"bandwidth {copy_bw / 1e9:.1f} GB/s copy (read + write), {read_bw / 1e9:.1f} GB/s read-only sum. "
         f"Median of {args.repeats}. × floor = time / (iterations · n² · 4 B / the faster of the two).",

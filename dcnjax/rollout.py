@@ -1,0 +1,104 @@
+"""One batch of experience from auto-resetting on-device environments (Algorithm 1, line 3).
+
+:func:`collect` steps ``num_envs`` Brax-style environments (``env.step(state, action)``, the
+state's ``info`` carrying ``truncation``, ``true_reward`` and ``next_obs``: see
+:func:`dcnjax.envs.make_env`) for ``unroll_length`` steps in one ``lax.scan``, acting with an
+:class:`~dcnjax.policy.ActorCritic`. It keeps termination apart from truncation: a time
+limit ends the episode (``done``) but is not ``terminated``, so values bootstrap across it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from dcnjax import brax_compat
+from dcnjax.policy import ActorCritic
+
+
+@struct.dataclass
+class Rollout:
+    """One iteration's experience, time-major ``(unroll_length, num_envs, ...)``."""
+
+    obs: jax.Array
+    next_obs: jax.Array  # the true successor (terminal observation at episode ends)
+    raw_action: jax.Array  # pre-tanh action, what the log-probability is of
+    log_prob: jax.Array
+    reward: jax.Array  # the (delayed) reward the env pays, before normalisation
+    terminated: jax.Array
+    done: jax.Array  # terminated or truncated
+
+
+@struct.dataclass
+class RunningReturns:
+    """Each env's return of its current episode so far, ``(num_envs,)``: undelayed and delayed."""
+
+    true: jax.Array
+    delayed: jax.Array
+
+
+@struct.dataclass
+class FinishedEpisodes:
+    """The episodes a batch finished: how many, and the sums of their returns."""
+
+    count: jax.Array
+    true_sum: jax.Array
+    delayed_sum: jax.Array
+
+
+def collect(
+    env,
+    actor: ActorCritic,
+    params: Any,
+    normalizer: Any,
+    env_state: Any,
+    running: RunningReturns,
+    key: jax.Array,
+    unroll_length: int,
+    split: Callable[[Any], Any] = lambda tree: tree,
+) -> tuple[Any, RunningReturns, FinishedEpisodes, Rollout]:
+    """``unroll_length`` steps of every env under ``actor``; the auto-reset start states are
+    drawn afresh for this batch. ``split`` places each step's arrays on the env mesh
+    (:func:`dcnjax.devices.split_envs`).
+
+    Returns the envs' state after the batch, the running returns carried on, the episodes the
+    batch finished and the :class:`Rollout`.
+    """
+    k_reset, key = jax.random.split(key)
+    with jax.named_scope("reset_states"):
+        env_state = split(brax_compat.refresh_reset_states(env, env_state, k_reset))
+
+    def step(carry, k):
+        env_state, running, finished = carry
+        with jax.named_scope("policy"):
+            act = actor.act(params, normalizer, env_state.obs, k)
+        with jax.named_scope("env_step"):
+            next_state = split(env.step(env_state, act.action))
+        done = next_state.done
+        truncated = next_state.info["truncation"]
+        ep_true = running.true + next_state.info["true_reward"]
+        ep_delayed = running.delayed + next_state.reward
+        running = RunningReturns(true=ep_true * (1 - done), delayed=ep_delayed * (1 - done))
+        finished = FinishedEpisodes(
+            count=finished.count + jnp.sum(done),
+            true_sum=finished.true_sum + jnp.sum(ep_true * done),
+            delayed_sum=finished.delayed_sum + jnp.sum(ep_delayed * done),
+        )
+        record = Rollout(
+            obs=env_state.obs,
+            next_obs=next_state.info["next_obs"],
+            raw_action=act.raw_action,
+            log_prob=act.log_prob,
+            reward=next_state.reward,
+            terminated=done * (1 - truncated),
+            done=done,
+        )
+        return (next_state, running, finished), split(record)
+
+    zero = jnp.zeros(())
+    keys = jax.random.split(key, unroll_length)
+    (env_state, running, finished), traj = jax.lax.scan(step, (env_state, running, FinishedEpisodes(zero, zero, zero)), keys)
+    return env_state, running, finished, traj

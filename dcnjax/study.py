@@ -1,0 +1,257 @@
+"""The delayed-reward study behind ``experiments/mujoco_delayed.py``: every (env, method) of a
+list, all seeds of each in one vmapped program, resumable, written to one folder.
+
+:func:`main` validates every run's config, prepares (or, with ``resume``, checks) the output
+folder, compiles all programs in parallel threads (:mod:`dcnjax.compilation`), trains each
+(env, method) in checkpointed chunks (:class:`dcnjax.runs.ResumableRun`) with a progress bar
+(:class:`Progress`), appends one record per seed to ``results.jsonl`` (:func:`run_records`) and
+ends with ``table.md``, ``curves.png`` and ``diagnostics.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+from tqdm import tqdm
+
+from dcnjax import compilation, figures, health, provenance, records as records_lib, runs, tables
+from dcnjax.cli import FLAT, fail
+from dcnjax.config import PRESETS, Method, TrainConfig, replace
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyArgs:
+    """Delayed-reward MuJoCo study: PPO, φ_GCN and φ_DCN."""
+
+    envs: tuple[str, ...] = ("hopper",)
+    """Environments (halfcheetah hopper walker2d ant swimmer humanoid, or a small test env)."""
+    methods: tuple[Method, ...] = ("none", "gcn", "dcn")
+    """Methods: none = plain PPO on the delayed reward, gcn = φ_GCN, dcn = φ_DCN."""
+    seeds: int = 4
+    """Number of seeds per (env, method), trained together in one vmapped program."""
+    seed_start: int = 100
+    """First evaluation seed (seeds below 100 are for development and tuning)."""
+    preset: str = "cpu"
+    """Hyper-parameter preset: cpu (laptop, minutes), brax (one GPU, MJX-parallel), paper (seed
+    Table 1), control (the corridor positive control). The flags below override it."""
+    out: Path | None = None
+    """Output folder (default: runs/mujoco_delayed-<time>); refused if it already holds results."""
+    progress: bool = True
+    """Show a progress bar with env steps/s."""
+    compile_workers: int | None = None
+    """Threads compiling the (env, method) programs before any runs (default: one per program,
+    at most one per CPU core)."""
+    checkpoint_every: int = 25
+    """Iterations between checkpoints of the training state (and the compiled chunk length)."""
+    resume: bool = False
+    """Continue the study in --out from its checkpoints (the flags must match the original's)."""
+    config: Annotated[TrainConfig, FLAT] = PRESETS["cpu"]
+    """The training configuration (the preset's, with any flag below changed)."""
+
+    def identity(self) -> dict:
+        """The flags that define the study's results (those a resume must repeat), as JSON."""
+        ignored = {"out", "progress", "compile_workers", "resume"}
+        flags = {k: v for k, v in dataclasses.asdict(self).items() if k not in ignored}
+        return json.loads(json.dumps(flags))
+
+    def run_config(self, env: str, method: Method) -> TrainConfig:
+        """The config of one run of the study."""
+        return replace(self.config, env=env, method=method)
+
+
+#: Shaping diagnostics shown in the progress bar (the last iteration's, of one seed), by label.
+PROGRESS_DIAGNOSTICS = {"shaping_to_reward_std": "F/r", "shaping_advantage_share": "F_in_A"}
+
+
+class Progress:
+    """Host side of the compiled loop's per-iteration callback: a tqdm bar over all seeds."""
+
+    def __init__(self, iterations: int, seeds: int, batch_size: int, label: str, enabled: bool):
+        self.iterations, self.total = iterations, iterations * seeds
+        self.batch_size, self.label, self.enabled = batch_size, label, enabled
+        self.bar = None
+        self.start = None
+        self.steps = 0.0
+        self.returns: dict[int, float] = {}
+        self.shaping: dict[str, float] = {}
+        self.wall_time: dict[int, float] = {}  # seconds from the run's start to each iteration's end
+
+    def open(self, done: int = 0):
+        """Start the bar and its clock when the compiled run starts (a resumed run with ``done``
+        iterations a seed behind it; its clock restarts)."""
+        self.bar = tqdm(total=self.total, initial=done * self.total // self.iterations, desc=self.label,
+                        unit="it", disable=not self.enabled, dynamic_ncols=True, file=sys.stdout)
+        self.start = time.perf_counter()
+
+    def __call__(self, metrics):
+        self.steps += self.batch_size
+        iteration, ret = int(metrics["iteration"]), float(metrics["true_return"])
+        if np.isfinite(ret):
+            self.returns[iteration] = ret
+        self.shaping = {name: float(metrics[name]) for name in PROGRESS_DIAGNOSTICS}
+        elapsed = time.perf_counter() - self.start
+        self.wall_time[iteration] = max(self.wall_time.get(iteration, 0.0), elapsed)
+        self.bar.update(1)
+        if self.bar.n % 10 == 0:
+            last = self.returns.get(max(self.returns), float("nan")) if self.returns else float("nan")
+            self.bar.set_postfix(steps_per_s=f"{self.steps / max(elapsed, 1e-9):,.0f}", ret=f"{last:.1f}",
+                                 **{label: f"{self.shaping[name]:.2f}" for name, label in PROGRESS_DIAGNOSTICS.items()})
+
+    def close(self):
+        self.bar.close()
+
+
+def run_seeds(cfg: TrainConfig, run: runs.ResumableRun, programs: dict, tracker: Progress):
+    """Train (or finish) all seeds of one config; returns metrics and timings."""
+    previous = run.checkpointer.latest_step() or 0
+    tracker.open(previous)
+    try:
+        _, metrics = run.execute(programs)
+    finally:
+        tracker.close()
+    wall = np.array([tracker.wall_time.get(i, np.nan) for i in range(cfg.num_iterations)])
+    metrics["wall_time_s"] = np.broadcast_to(wall, metrics["iteration"].shape).copy()
+    lower_s = sum(p.lower_s for p in programs.values())
+    compile_s = sum(p.compile_s for p in programs.values())
+    return metrics, {"lower_s": lower_s, "compile_s": compile_s, "run_s": run.run_s,
+                     "resumed_at_iteration": previous or None,
+                     "steps_per_s": len(run.seeds) * cfg.num_iterations * cfg.batch_size / run.run_s,
+                     "program_bytes": max(p.memory_bytes for p in programs.values())}
+
+
+def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict, provenance_info: dict) -> list[dict]:
+    """One JSON record per seed of a finished run: identity, final return and diagnostics, the
+    curves, every metric, timings, the config and where it ran."""
+    batch = []
+    for i, seed in enumerate(seeds):
+        per_seed = {k: v[i] for k, v in metrics.items()}
+        batch.append({
+            "env": cfg.env, "method": cfg.method, "seed": seed, "budget": cfg.total_steps,
+            "final_return": tables.final_return(per_seed["true_return_sum"], per_seed["episodes"]),
+            "diagnostics": tables.final_diagnostics(per_seed),
+            "true_returns": per_seed["true_return"], "delayed_returns": per_seed["delayed_return"],
+            "env_steps": per_seed["env_steps"],
+            "metrics": {k: v for k, v in per_seed.items() if k not in ("true_return", "delayed_return", "env_steps")},
+            "timing": timing, "config": dataclasses.asdict(cfg), **provenance_info,
+        })
+    return batch
+
+
+def prepare_out(args: StudyArgs, seeds: list[int]) -> Path:
+    """Create (or, with --resume, check) the output folder before anything compiles."""
+    out = args.out or Path("runs") / f"mujoco_delayed-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    study_file = out / "study.json"
+    identity = {"flags": args.identity(), "seeds": seeds}
+    if args.resume:
+        if not study_file.exists():
+            raise fail(f"--resume: {out} holds no study (no study.json) to resume")
+        saved = json.loads(study_file.read_text(encoding="utf-8"))
+        if saved != identity:
+            diff = sorted(k for k in set(saved["flags"]) | set(identity["flags"])
+                          if saved["flags"].get(k) != identity["flags"].get(k))
+            raise fail(f"--resume: {out} was written with different flags ({', '.join(diff) or 'seeds'}); "
+                       f"repeat the original flags or choose another --out")
+        return out
+    if study_file.exists() or (out / "results.jsonl").exists():
+        raise fail(f"{out} already holds a study; pass --resume to continue it or choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        records_lib.write_atomic(study_file, json.dumps(identity, indent=1))
+    except OSError as e:
+        raise fail(f"cannot write to --out {out}: {e.strerror or e}") from None
+    return out
+
+
+def check_flags(args: StudyArgs) -> dict[tuple[str, str], TrainConfig]:
+    """Every run's config, or a one-line error for the first bad flag (before anything compiles)."""
+    for name in ("seeds", "checkpoint_every"):
+        if getattr(args, name) < 1:
+            raise fail(f"--{name.replace('_', '-')} must be >= 1")
+    if args.compile_workers is not None and args.compile_workers < 1:
+        raise fail("--compile-workers must be >= 1")
+    if args.seed_start < 0:
+        raise fail("--seed-start must be >= 0")
+    for name in ("envs", "methods"):
+        if not getattr(args, name):
+            raise fail(f"--{name} needs at least one value")
+        if len(set(getattr(args, name))) < len(getattr(args, name)):
+            raise fail(f"--{name} lists a value twice: {' '.join(getattr(args, name))}")
+    try:
+        return {(e, m): args.run_config(e, m) for e in args.envs for m in args.methods}
+    except ValueError as e:
+        raise fail(str(e)) from None
+
+
+def write_summary(out: Path, args: StudyArgs, seeds: list[int], records: list[dict], info: dict, command: str) -> None:
+    """``table.md`` (final returns, then the shaping diagnostics) and the figures; prints both tables."""
+    table, diagnostics = tables.results_table(records), tables.diagnostics_table(records)
+    records_lib.write_atomic(
+        out / "table.md",
+        f"# Delayed-reward MuJoCo (delay {args.config.delay}), final true return\n\n"
+        f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
+        f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nCells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
+        + table
+        + f"\n## Shaping diagnostics\n\n{tables.DIAGNOSTICS_NOTE}\n\n" + diagnostics,
+    )
+    figures.plot_curves(records, out / "curves.png")
+    if any(r["method"] != "none" for r in records):
+        figures.plot_diagnostics(records, out / "diagnostics.png")
+    print(table)
+    print(diagnostics)
+
+
+def main(args: StudyArgs) -> Path:
+    """Run the study of ``args`` (see the module docstring); returns the output folder."""
+    configs = check_flags(args)
+    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    out = prepare_out(args, seeds)
+    info = provenance.environment_info()
+    command = provenance.command_line()
+    print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
+    records = records_lib.read_records(out / "results.jsonl") if (out / "results.jsonl").exists() else []
+    finished = {(r["env"], r["method"]) for r in records}
+    todo = {key: cfg for key, cfg in configs.items() if key not in finished}
+    if finished:
+        print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")
+    labels = {key: f"{key[0]}/{tables.METHOD_NAMES[key[1]]}" for key in todo}
+    trackers = {key: Progress(cfg.num_iterations, len(seeds), cfg.batch_size, labels[key], args.progress)
+                for key, cfg in todo.items()}
+    resumable = {key: runs.ResumableRun(cfg, seeds, out / "checkpoints" / f"{key[0]}-{key[1]}", args.checkpoint_every,
+                                        progress=trackers[key], meta={"env": key[0], "method": key[1]})
+                 for key, cfg in todo.items()}
+    workers = args.compile_workers or compilation.default_workers(2 * len(todo))
+    print(f"compiling {2 * len(todo)} programs on {workers} threads ...", flush=True)
+    t0 = time.perf_counter()
+    compiled = compilation.compile_all(
+        {(key, part): lower for key, run in resumable.items() for part, lower in run.lower().items()}, workers
+    )
+    print(f"compiled in {time.perf_counter() - t0:.1f} s", flush=True)
+    try:
+        for key, cfg in todo.items():
+            label = labels[key]
+            programs = {part: compiled[key, part] for part in ("init", "run")}
+            try:
+                metrics, timing = run_seeds(cfg, resumable[key], programs, trackers[key])
+            except health.NumericalError as e:
+                raise fail(f"{label}: {e}; the newest checkpoint under {out / 'checkpoints'} is intact") from None
+            skipped = int(metrics["skipped_updates"][:, -1].sum())
+            print(f"{label}: lower {timing['lower_s']:.1f} s, compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
+                  f"{timing['steps_per_s']:,.0f} env steps/s, program memory {timing['program_bytes'] / 2**30:.2f} GiB"
+                  + (f", {skipped} skipped update(s)" if skipped else ""))
+            batch = run_records(cfg, seeds, metrics, timing, {"command": command, **info})
+            if not np.isfinite([r["final_return"] for r in batch]).all():
+                print(f"warning: {label}: some seed finished no episode; raise --total-steps or lower --episode-length")
+            records_lib.append_records(out / "results.jsonl", batch)
+            records += batch
+    finally:
+        for run in resumable.values():
+            run.close()
+    write_summary(out, args, seeds, records, info, command)
+    return out

@@ -1,0 +1,530 @@
+"""One compiled training program: PPO + transition graph + DCN shaping (Algorithm 1).
+
+``make_train(config)`` returns a pure ``train(key)``: the whole run, every iteration being
+these stages, in Algorithm 1's order (docs/method.md §11):
+
+1. **rollout** (:func:`dcnjax.rollout.collect`): ``unroll_length`` steps of ``num_envs``
+   auto-resetting environments, whose episodes restart from start states drawn afresh for each
+   batch; then the reward PPO learns from: the (delayed) reward divided by a running std of
+   the discounted return (:mod:`dcnjax.reward_normalization`, for every method);
+2. **graph update**: the transitions, rewards and returns-to-go (λ-returns) added to the
+   persistent graph G (Algorithm 1, line 4);
+3. **operator**: PageRank, warm-started from the last iteration, and the operator of G;
+4. **DCN fit**: every ``dcn_every`` iterations ``dcn_steps`` Adam steps on the DCN loss (line 7);
+5. **potentials and F**: Φ at every node, F = γΦ(s') − Φ(s) for the batch;
+6. **advantages**: GAE for the environment reward and for the shaped reward r + F, mixed as
+   δ·norm(A) + (1 − δ)·norm(A_Φ) (line 9);
+7. **PPO epochs** (:func:`dcnjax.ppo.update`, line 10);
+8. **normaliser**: the observation statistics (Brax running statistics) absorb the batch.
+   Everything above used the statistics the rollout acted with, so PPO's ratio starts at
+   exactly 1. The first iteration is a warm-up that only primes them (a branch of the same
+   loop body).
+
+Plain PPO (``config.shaping is None``) skips stages 2–5 and the mix. The whole run is one
+``lax.scan`` under one ``jax.jit``; ``jax.vmap(train)`` over keys trains several seeds in one
+program. Per-iteration metrics (:data:`METRIC_NAMES`, the shaping diagnostics of
+:data:`dcnjax.diagnostics.NAMES` among them) are returned and, with a ``progress`` callback,
+streamed to the host by ``jax.debug.callback`` without leaving the compiled loop.
+
+Every iteration checks its inputs, losses, gradients, potentials and PageRank for NaN/inf and
+discards (or stops on) a bad update (:mod:`dcnjax.health`). Each stage runs under a
+``jax.named_scope`` (:data:`STAGES`), so a profile splits device time by stage
+(``benchmarks/profiling.py``). With a ``mesh`` (:func:`dcnjax.devices.env_mesh`) the
+environments, rollout and PPO batch are split over devices and the rest is replicated
+(:mod:`dcnjax.devices`).
+
+For checkpointing, :func:`make_trainer` exposes the loop in parts: ``init(key)`` and
+``run(state, start, length)``; a run in chunks computes exactly what ``train`` does.
+
+The environment and the policy are arguments: any unbatched Brax-style env built like
+:func:`dcnjax.envs.make_env`'s, and any :class:`dcnjax.policy.ActorCritic` (default: Brax's MLP
+networks with a tanh-normal policy).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from brax.training.acme import running_statistics, specs
+from flax import struct
+
+from dcnjax import devices as devices_lib
+from dcnjax import diagnostics, health, ppo
+from dcnjax import envs as dcn_envs
+from dcnjax import graph as graph_lib
+from dcnjax import reward_normalization as reward_norm
+from dcnjax import shaping as shaping_lib
+from dcnjax.advantages import gae, mix_advantages, standardize
+from dcnjax.config import TrainConfig
+from dcnjax.policy import ActorCritic, mlp_actor_critic
+from dcnjax.rollout import FinishedEpisodes, Rollout, RunningReturns, collect
+
+Metrics = dict[str, jax.Array]
+ProgressFn = Callable[[dict[str, Any]], None]
+
+#: Per-iteration metrics of the update (zeros where a method has no such quantity, and in the
+#: warm-up iteration).
+LEARN_METRICS: tuple[str, ...] = (
+    "shaping_mean", "shaping_std", "potential_mean", "potential_std",
+    "dcn_loss", "dcn_propagation", "pagerank_iterations", "pagerank_residual",
+) + ppo.METRICS + diagnostics.NAMES
+#: Every per-iteration metric a run reports. ``return_std`` is the running std of the
+#: discounted return that the reward is divided by (1 without reward normalisation);
+#: ``nonfinite`` the iteration's :mod:`dcnjax.health` bit mask (0 when healthy),
+#: ``skipped_updates`` the run's count so far.
+METRIC_NAMES: tuple[str, ...] = (
+    "iteration", "env_steps", "true_return", "delayed_return", "episodes", "true_return_sum", "reward_mean",
+    "return_std", "nonfinite", "skipped_updates",
+) + LEARN_METRICS
+
+#: The ``jax.named_scope`` of each stage of an iteration: the rollout and, inside it, the start
+#: states, policy sampling and physics; the reward normaliser; the graph sums, PageRank + the
+#: operator, the DCN's Adam steps, and Φ and F; values and GAE; the PPO epochs; the observation
+#: statistics; and the iteration's own bookkeeping between them (``iteration``).
+STAGES: tuple[str, ...] = (
+    "rollout", "reset_states", "policy", "env_step", "reward_normalizer", "graph_sums", "operator", "dcn_fit",
+    "potentials", "advantages", "ppo_update", "normalizer", "iteration",
+)
+
+
+class Trainer(NamedTuple):
+    """A training run in parts (see :func:`make_trainer`)."""
+
+    init: Callable[[jax.Array], "TrainState"]
+    run: Callable[["TrainState", jax.Array, int], tuple["TrainState", Metrics]]
+    train: Callable[[jax.Array], tuple["TrainState", Metrics]]
+    num_iterations: int
+
+
+@struct.dataclass
+class ShapingState:
+    """The shaping half of the training state: graph G, the DCN and its optimiser, Φ."""
+
+    graph: graph_lib.TransitionGraph
+    params: Any
+    opt_state: Any
+    pagerank_pi: jax.Array  # last ξ, the next PageRank's warm start
+    node_phi: jax.Array  # Φ at every node (the one that shapes: after potential_control)
+    graph_statistics: running_statistics.RunningStatisticsState  # what normalises the graph's states
+    phi_permutation: jax.Array  # potential_control="shuffled": node i shapes with Φ[perm[i]]
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a run carries from one iteration to the next (a pytree)."""
+
+    params: Any  # the ActorCritic's {"policy", "value", "shaped_value"}
+    opt_state: Any
+    normalizer: running_statistics.RunningStatisticsState
+    reward_normalizer: reward_norm.RewardNormalizerState | None
+    shaping: ShapingState | None
+    env_state: Any
+    key: jax.Array
+    env_steps: jax.Array
+    episode_returns: RunningReturns  # each env's running (undelayed and delayed) return
+    last_true_return: jax.Array  # mean return of the most recently completed episodes
+    last_delayed_return: jax.Array
+    skipped_updates: jax.Array  # iterations whose update was discarded (dcnjax.health)
+    halted: jax.Array  # set by a bad update under on_nonfinite="stop"
+
+
+class Shaped(NamedTuple):
+    """What the shaping stages give one batch: the new shaping state, F, metrics, health."""
+
+    state: ShapingState
+    F: jax.Array
+    stats: Metrics
+    ok: dict[str, jax.Array]  # health flags of the stages (dcnjax.health.QUANTITIES)
+
+
+def seed_keys(seeds) -> jax.Array:
+    """Stacked raw PRNG keys, one per seed, for ``jax.vmap(train)``."""
+    return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+
+
+# ---- pure pieces of the shaping stages ------------------------------------------------------
+def graph_statistics(shaping: shaping_lib.ShapingConfig, state: ShapingState, normalizer, iteration):
+    """The statistics that normalise the graph's states this iteration: the policy's, or a
+    copy of them frozen after ``graph_freeze_iteration`` (``graph_statistics="frozen"``)."""
+    if shaping.graph_statistics == "running":
+        return normalizer
+    follow = iteration <= shaping.graph_freeze_iteration
+    return jax.tree.map(lambda new, old: jnp.where(follow, new, old), normalizer, state.graph_statistics)
+
+
+def controlled_potential(shaping: shaping_lib.ShapingConfig, state: ShapingState, node_phi: jax.Array) -> jax.Array:
+    """Φ as it shapes: the DCN's, or a negative control of it (``potential_control``)."""
+    if shaping.potential_control == "shuffled":
+        return node_phi[state.phi_permutation]
+    if shaping.potential_control == "constant":
+        return jnp.full_like(node_phi, jnp.mean(node_phi))
+    return node_phi
+
+
+def shaping_statistics(shaping: shaping_lib.ShapingConfig, graph, node_phi, nodes, parts, pr) -> Metrics:
+    """The shaping stages' per-iteration metrics and diagnostics (:mod:`dcnjax.diagnostics`)."""
+    labels, labelled = shaping_lib.labels_of(graph, shaping)
+    n = graph.num_nodes
+    return {
+        "dcn_loss": parts.total, "dcn_supervised": parts.supervised, "dcn_propagation": parts.propagation,
+        "pagerank_iterations": pr.iterations.astype(jnp.float32), "pagerank_residual": pr.residual,
+        "potential_mean": jnp.mean(node_phi), "potential_std": jnp.std(node_phi),
+        "visited_node_fraction": jnp.mean(jnp.zeros((n,)).at[nodes.reshape(-1)].set(1.0)),
+        "labelled_node_fraction": jnp.mean(labelled.astype(jnp.float32)),
+        "label_entropy": diagnostics.mean_label_entropy(labels, labelled),
+        "potential_return_spearman": diagnostics.spearman(
+            node_phi, graph_lib.mean_returns(graph), graph_lib.labelled_nodes(graph, "return", shaping.label_min_visits),
+        ),
+    }
+
+
+def make_train(
+    config: TrainConfig,
+    *,
+    env=None,
+    actor_critic: ActorCritic | None = None,
+    progress: ProgressFn | None = None,
+    mesh: jax.sharding.Mesh | None = None,
+) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
+    """Build ``train(key) -> (final TrainState, per-iteration metrics)`` for ``config``.
+
+    The arguments are :func:`make_trainer`'s; this is its ``train``.
+    """
+    return make_trainer(config, env=env, actor_critic=actor_critic, progress=progress, mesh=mesh).train
+
+
+def make_trainer(
+    config: TrainConfig,
+    *,
+    env=None,
+    actor_critic: ActorCritic | None = None,
+    progress: ProgressFn | None = None,
+    mesh: jax.sharding.Mesh | None = None,
+) -> Trainer:
+    """Build the run's parts: ``init(key) -> state``, ``run(state, start, length) -> (state,
+    metrics)`` and ``train(key) = run(init(key), 0, num_iterations)``.
+
+    ``run`` scans ``length`` (static) iterations numbered ``start, start + 1, …`` (``start`` may
+    be traced, and must be unbatched under ``vmap``); those at or past ``num_iterations`` leave
+    the state unchanged and report zero metrics, with ``iteration`` still numbered.
+
+    Args:
+      config: the run's :class:`~dcnjax.config.TrainConfig` (validated on construction).
+      env: optional unbatched environment to use instead of ``make_env(config.env, ...)``
+        (``config.delay`` and ``config.episode_length`` are then not applied); it must be built
+        like :func:`~dcnjax.envs.make_env`'s, with ``info['truncation']`` and
+        ``info['true_reward']``.
+      actor_critic: optional policy and critics (default: :func:`~dcnjax.policy.mlp_actor_critic`
+        with ``config.policy_hidden`` / ``config.value_hidden``).
+      progress: optional host function called once per iteration (per seed under ``vmap``)
+        with a dict of scalar metrics; it must not block for long.
+      mesh: optional one-axis (``"envs"``) device mesh to split the environments over
+        (data parallelism, see :mod:`dcnjax.devices`); ``num_envs`` and the minibatch size must
+        be divisible by its size.
+
+    ``key`` is a raw ``jax.random.PRNGKey`` (Brax's environments expect that form). The
+    returned metrics are arrays of shape ``(num_iterations,)``, one entry per iteration.
+    """
+    if mesh is not None:
+        devices_lib.check_mesh(mesh, {"num_envs": config.num_envs,
+                                      "the minibatch size": config.batch_size // config.num_minibatches})
+    split = functools.partial(devices_lib.split_envs, mesh=mesh)
+    base_env = env if env is not None else dcn_envs.make_env(
+        config.env, delay=config.delay, episode_length=config.episode_length
+    )
+    train_env = dcn_envs.training_env(base_env, config.num_envs)
+    obs_size, action_size = dcn_envs.observation_size(base_env), base_env.action_size
+    actor = actor_critic or mlp_actor_critic(
+        obs_size, action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
+        normalize_observations=config.normalize_observations,
+    )
+    shaping = config.shaping
+    shaped_critic = shaping is not None and shaping.shaped_critic
+    optimizer = ppo.optimizer(config.learning_rate, config.max_grad_norm)
+    dcn_optimizer = optax.adam(shaping.dcn_learning_rate) if shaping is not None else None
+    num_iterations = config.num_iterations
+    loss_fn = functools.partial(
+        ppo.loss, actor=actor, clip_eps=config.clip_eps, value_coef=config.value_coef,
+        entropy_coef=config.entropy_coef, shaped_critic=shaped_critic,
+    )
+
+    def values(params, normalizer, obs):
+        return actor.values(params, normalizer, obs, shaped_critic)
+
+    def normalized(normalizer, obs):
+        return running_statistics.normalize(obs, normalizer) if config.normalize_observations else obs
+
+    # ---- initial state ------------------------------------------------------------------
+    def init_shaping(k_graph, k_dcn, normalizer) -> ShapingState:
+        k_graph, k_perm = jax.random.split(k_graph)
+        graph = graph_lib.create_graph(
+            shaping.graph_nodes, obs_size, key=k_graph, mode=shaping.graph_mode,
+            assignment=shaping.graph_assignment, decay=shaping.graph_decay,
+        )
+        dcn_params = shaping_lib.init_params(k_dcn, graph, shaping)
+        n = shaping.graph_nodes
+        return ShapingState(
+            graph=graph,
+            params=dcn_params,
+            opt_state=dcn_optimizer.init(dcn_params),
+            pagerank_pi=jnp.full((n,), 1.0 / n),
+            node_phi=jnp.zeros((n,)),
+            graph_statistics=normalizer,
+            phi_permutation=jax.random.permutation(k_perm, n).astype(jnp.int32),
+        )
+
+    def init(key) -> TrainState:
+        k_env, k_pol, k_val, k_sval, k_graph, k_dcn, key = jax.random.split(key, 7)
+        params = actor.init(k_pol, k_val, k_sval)
+        normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.float32))
+        reward_normalizer = None
+        if config.normalize_rewards:
+            reward_normalizer = reward_norm.init(config.num_envs)
+            reward_normalizer = reward_normalizer.replace(discounted_return=split(reward_normalizer.discounted_return))
+        zeros = jnp.zeros((config.num_envs,))
+        return TrainState(
+            params=params,
+            opt_state=optimizer.init(params),
+            normalizer=normalizer,
+            reward_normalizer=reward_normalizer,
+            shaping=init_shaping(k_graph, k_dcn, normalizer) if shaping is not None else None,
+            env_state=split(train_env.reset(k_env)),
+            key=key,
+            env_steps=jnp.zeros((), jnp.int32),
+            episode_returns=RunningReturns(true=zeros, delayed=zeros),
+            last_true_return=jnp.full((), jnp.nan),  # NaN until the first episode ends
+            last_delayed_return=jnp.full((), jnp.nan),
+            skipped_updates=jnp.zeros((), jnp.int32),
+            halted=jnp.zeros((), jnp.bool_),
+        )
+
+    # ---- 1. rollout and the reward PPO learns from ----------------------------------------
+    def rollout(ts: TrainState, key) -> tuple[TrainState, Rollout, FinishedEpisodes]:
+        env_state, running, finished, traj = collect(
+            train_env, actor, ts.params, ts.normalizer, ts.env_state, ts.episode_returns, key, config.unroll_length, split
+        )
+        count = finished.count
+        any_finished = count > 0
+        ts = ts.replace(
+            env_state=env_state,
+            episode_returns=running,
+            env_steps=ts.env_steps + config.batch_size,
+            last_true_return=jnp.where(any_finished, finished.true_sum / jnp.maximum(count, 1), ts.last_true_return),
+            last_delayed_return=jnp.where(any_finished, finished.delayed_sum / jnp.maximum(count, 1), ts.last_delayed_return),
+        )
+        return ts, traj, finished
+
+    def learning_reward(ts: TrainState, traj: Rollout) -> tuple[TrainState, jax.Array, jax.Array]:
+        """The reward PPO, the graph and the shaping learn from, and the return std it is
+        divided by. The statistics absorb the batch before it is normalised (Gymnasium's
+        order); a non-finite reward leaves them as they were (the update is skipped anyway)."""
+        if not config.normalize_rewards:
+            return ts, traj.reward, jnp.ones(())
+        updated = reward_norm.update(ts.reward_normalizer, traj.reward, traj.done, config.gamma)
+        ts = ts.replace(reward_normalizer=health.select(health.all_finite(traj.reward), updated, ts.reward_normalizer))
+        reward = reward_norm.normalize(ts.reward_normalizer, traj.reward, config.reward_clip)
+        return ts, reward, ts.reward_normalizer.statistics.std
+
+    # ---- 2.–5. graph, operator, DCN fit, potentials and F ---------------------------------
+    def update_graph(state: ShapingState, traj: Rollout, reward, returns, normalizer, iteration):
+        """Stage 2: the batch's transitions into G, states normalised as the graph sees them."""
+        statistics = graph_statistics(shaping, state, normalizer, iteration)
+        s, s_next = normalized(statistics, traj.obs), normalized(statistics, traj.next_obs)
+        graph = graph_lib.add_transitions(state.graph, s, s_next, reward, traj.done, returns)
+        return state.replace(graph=graph, graph_statistics=statistics), s, s_next
+
+    def fit_dcn(state: ShapingState, operator, iteration):
+        """Stage 4: ``dcn_steps`` Adam steps every ``dcn_every`` iterations; between fits the
+        loss reported is the current network's on the new graph."""
+        def fit(st):
+            params, opt_state, parts = shaping_lib.fit_network(
+                st.params, st.opt_state, dcn_optimizer, st.graph, operator, shaping.dcn_steps, shaping
+            )
+            return st.replace(params=params, opt_state=opt_state), parts
+
+        def keep(st):
+            return st, shaping_lib.graph_loss(st.params, st.graph, operator, shaping)
+
+        return jax.lax.cond((iteration - config.warmup_batches) % shaping.dcn_every == 0, fit, keep, state)
+
+    def shape_batch(state: ShapingState, traj: Rollout, reward, returns, normalizer, iteration) -> Shaped:
+        """Stages 2–5 on one batch (``reward``: the one PPO learns from, ``returns``: its
+        λ-returns, the labels' return-to-go)."""
+        with jax.named_scope("graph_sums"):
+            state, s, s_next = update_graph(state, traj, reward, returns, normalizer, iteration)
+        with jax.named_scope("operator"):
+            operator, pr = shaping_lib.graph_operator(state.graph, shaping, init=state.pagerank_pi)
+        with jax.named_scope("dcn_fit"):
+            state, parts = fit_dcn(state, operator, iteration)
+        with jax.named_scope("potentials"):
+            graph = state.graph
+            node_phi = controlled_potential(
+                shaping, state, shaping_lib.node_potentials(state.params, graph, shaping, operator=(operator, pr))
+            )
+            nodes, next_nodes = graph_lib.assign_nodes(graph, s), graph_lib.assign_nodes(graph, s_next)
+            F = shaping.scale * shaping_lib.shaping_reward(
+                node_phi[nodes], node_phi[next_nodes], config.gamma, traj.terminated > 0
+            )
+        state = state.replace(pagerank_pi=pr.pi, node_phi=node_phi)
+        converged = pr.residual <= shaping.pagerank.tol if shaping.operator == "dcn" and shaping.pagerank.solver == "power" else True
+        ok = {
+            "PageRank residual": health.all_finite(pr) & converged,
+            "DCN loss": health.all_finite(parts),
+            "DCN parameters": health.all_finite(state.params, state.opt_state),
+            "potentials": health.all_finite(node_phi, F),
+        }
+        return Shaped(state=state, F=F, stats=shaping_statistics(shaping, graph, node_phi, nodes, parts, pr), ok=ok)
+
+    # ---- 6. advantages ------------------------------------------------------------------
+    def gae_of(reward, v, v_next, traj: Rollout, lam):
+        return gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, lam)
+
+    def mixed_advantages(advantages, traj: Rollout, reward, F, v_shaped, v_shaped_next):
+        """A_Φ = GAE(r + F), the δ-mix with the environment's A, and the diagnostics of F's
+        effect on them."""
+        shaped_adv, shaped_targets = gae_of(reward + F, v_shaped, v_shaped_next, traj, config.gae_lambda)
+        advantage = mix_advantages(advantages, shaped_adv, shaping.delta)
+        stats = {
+            "shaping_to_reward_std": diagnostics.std_ratio(F, reward),
+            "shaping_advantage_share": diagnostics.shaping_advantage_share(
+                F, traj.terminated, traj.done, shaped_adv, config.gamma, config.gae_lambda
+            ),
+            "advantage_correlation": diagnostics.pearson(advantages, shaped_adv),
+        }
+        return advantage, shaped_targets, stats
+
+    # ---- the update of one batch (stages 2–7) ----------------------------------------------
+    def learn(ts: TrainState, traj: Rollout, reward, index, k_ppo):
+        """Stages 2–7 on one batch; returns the new state, the iteration's metrics and its
+        health code. Values, the graph's inputs and the PPO update all use the normaliser that
+        acted in the rollout."""
+        normalizer = ts.normalizer
+        ok = input_health(traj)
+        reward = reward * config.reward_scale
+        with jax.named_scope("advantages"):
+            v, v_shaped = values(ts.params, normalizer, traj.obs)
+            v_next, v_shaped_next = values(ts.params, normalizer, traj.next_obs)
+            advantages, targets = gae_of(reward, v, v_next, traj, config.gae_lambda)
+        stats = {name: jnp.zeros(()) for name in LEARN_METRICS}
+        if shaping is None:
+            shaped_targets = targets
+            with jax.named_scope("advantages"):
+                advantage = standardize(advantages)
+        else:
+            returns_to_go = targets if shaping.label_lambda == config.gae_lambda else gae_of(
+                reward, v, v_next, traj, shaping.label_lambda
+            )[1]
+            shaped = shape_batch(ts.shaping, traj, reward, returns_to_go, normalizer, index)
+            ok.update(shaped.ok)
+            # A bad shaping update is discarded whole (graph, DCN, ξ, Φ) and shapes nothing.
+            ts, F = accept_shaping(ts, shaped, ok)
+            stats.update(shaped.stats, shaping_mean=jnp.mean(F), shaping_std=jnp.std(F))
+            with jax.named_scope("advantages"):
+                advantage, shaped_targets, advantage_stats = mixed_advantages(
+                    advantages, traj, reward, F, v_shaped, v_shaped_next
+                )
+            stats.update(advantage_stats)
+        batch = to_batch(traj, advantage, targets, shaped_targets)
+        with jax.named_scope("ppo_update"):
+            params, opt_state, ppo_info = ppo.update(
+                ts.params, ts.opt_state, normalizer, split(batch), k_ppo, optimizer=optimizer, loss_fn=loss_fn,
+                update_epochs=config.update_epochs, num_minibatches=config.num_minibatches, split=split,
+            )
+        ts, ok = accept_ppo(ts, params, opt_state, ppo_info, ok)
+        stats.update(ppo_info)
+        return ts, stats, health.mask(ok)
+
+    def to_batch(traj: Rollout, advantage, targets, shaped_targets) -> ppo.PPOBatch:
+        flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])
+        return ppo.PPOBatch(
+            obs=flat(traj.obs), raw_action=flat(traj.raw_action), log_prob=flat(traj.log_prob),
+            advantage=flat(advantage), target=flat(targets), shaped_target=flat(shaped_targets),
+        )
+
+    # ---- health: what a bad value discards (dcnjax.health) ----------------------------------
+    def input_health(traj: Rollout) -> dict[str, jax.Array]:
+        return {"observation": health.all_finite(traj.obs, traj.next_obs), "reward": health.all_finite(traj.reward)}
+
+    def accept_shaping(ts: TrainState, shaped: Shaped, ok):
+        keep = health.all_ok(ok, ("observation", "reward", *shaped.ok))
+        return ts.replace(shaping=health.select(keep, shaped.state, ts.shaping)), jnp.where(keep, shaped.F, 0.0)
+
+    def accept_ppo(ts: TrainState, params, opt_state, ppo_info, ok):
+        ok = {**ok, "PPO loss": health.all_finite(ppo_info), "PPO gradients": health.all_finite(params, opt_state)}
+        keep = health.all_ok(ok, ("observation", "reward", "PPO loss", "PPO gradients"))
+        return ts.replace(
+            params=health.select(keep, params, ts.params), opt_state=health.select(keep, opt_state, ts.opt_state)
+        ), ok
+
+    def warm_up(ts: TrainState, traj: Rollout, reward, index, k_ppo):
+        """The first batch only primes the observation statistics (no update trains on raw
+        observations); it counts towards the budget."""
+        return ts, {name: jnp.zeros(()) for name in LEARN_METRICS}, health.mask(input_health(traj))
+
+    # ---- 8. observation normaliser --------------------------------------------------------
+    def update_normalizer(ts: TrainState, traj: Rollout, code):
+        if not config.normalize_observations:
+            return ts
+        obs_ok = (code & health.BITS["observation"]) == 0
+        return ts.replace(normalizer=health.select(obs_ok, running_statistics.update(ts.normalizer, traj.obs), ts.normalizer))
+
+    def count_failures(before: TrainState, ts: TrainState, code):
+        """Count a bad iteration; under ``on_nonfinite="stop"`` a halted run keeps its last good
+        state and its later iterations change nothing."""
+        bad = code != 0
+        ts = ts.replace(skipped_updates=ts.skipped_updates + bad.astype(jnp.int32))
+        if config.on_nonfinite == "stop":
+            ts = health.select(before.halted, before, ts.replace(halted=bad))
+            code = jnp.where(before.halted, 0, code)
+        return ts, code
+
+    # ---- one iteration ------------------------------------------------------------------
+    @jax.named_scope("iteration")
+    def iteration(ts: TrainState, index):
+        before = ts
+        key, k_roll, k_ppo = jax.random.split(ts.key, 3)
+        ts = ts.replace(key=key)
+        with jax.named_scope("rollout"):
+            ts, traj, finished = rollout(ts, k_roll)
+        with jax.named_scope("reward_normalizer"):
+            ts, reward, return_std = learning_reward(ts, traj)
+        # `index` comes from the scan, not from the (vmapped) state: the cond stays a branch.
+        ts, stats, code = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, reward, index, k_ppo)
+        with jax.named_scope("normalizer"):
+            ts = update_normalizer(ts, traj, code)
+        ts, code = count_failures(before, ts, code)
+        stats.update(
+            iteration=index.astype(jnp.float32),
+            env_steps=ts.env_steps.astype(jnp.float32),
+            true_return=ts.last_true_return,
+            delayed_return=ts.last_delayed_return,
+            episodes=finished.count,
+            true_return_sum=finished.true_sum,
+            reward_mean=jnp.mean(traj.reward),
+            return_std=return_std,
+            nonfinite=code.astype(jnp.float32),
+            skipped_updates=ts.skipped_updates.astype(jnp.float32),
+        )
+        if progress is not None:
+            jax.debug.callback(progress, stats)
+        return ts, stats
+
+    def past_budget(ts: TrainState, index):
+        # Every metric is a float32 scalar (lax.cond checks that this branch matches).
+        return ts, {**{name: jnp.zeros((), jnp.float32) for name in METRIC_NAMES}, "iteration": index.astype(jnp.float32)}
+
+    def run(ts: TrainState, start, length: int) -> tuple[TrainState, Metrics]:
+        def guarded(ts, index):
+            # `start` is unbatched, so this is a real branch even under vmap over seeds.
+            return jax.lax.cond(index < num_iterations, iteration, past_budget, ts, index)
+
+        return jax.lax.scan(guarded, ts, jnp.asarray(start, jnp.int32) + jnp.arange(length, dtype=jnp.int32))
+
+    def train(key: jax.Array) -> tuple[TrainState, Metrics]:
+        return jax.lax.scan(iteration, init(key), jnp.arange(num_iterations, dtype=jnp.int32))
+
+    return Trainer(init=init, run=run, train=train, num_iterations=num_iterations)

@@ -1,0 +1,86 @@
+"""dcnjax.brax_compat: the version guard, the auto-reset refresh, the fluid patch, quiet imports."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import brax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dcnjax import brax_compat, envs
+from test_envs import RandomStart, delayed
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("version", ["0.11.3", "0.15.0", "1.0.0", "nightly"])
+def test_unsupported_brax_versions_are_refused_by_name(version):
+    with pytest.raises(brax_compat.BraxVersionError, match=rf"supports brax 0\.12 to 0\.14\.x, but brax {version} is installed"):
+        brax_compat.check_brax_version("some coupling", version)
+
+
+@pytest.mark.parametrize("version", ["0.12.0", "0.13.1", "0.14.2", "0.14.10rc1"])
+def test_supported_brax_versions_pass(version):
+    brax_compat.check_brax_version("some coupling", version)
+
+
+def test_the_couplings_check_the_installed_version(monkeypatch):
+    monkeypatch.setattr(brax, "__version__", "0.15.1")
+    env = envs.training_env(delayed(RandomStart(), delay=1, episode_length=2), num_envs=2)
+    state = env.reset(jax.random.PRNGKey(0))
+    with pytest.raises(brax_compat.BraxVersionError, match=r"refresh_reset_states supports .* brax 0\.15\.1 is installed"):
+        brax_compat.refresh_reset_states(env, state, jax.random.PRNGKey(1))
+    with pytest.raises(brax_compat.BraxVersionError, match=r"patch_fluid_clip supports .* brax 0\.15\.1 is installed"):
+        brax_compat.patch_fluid_clip()
+
+
+def test_refresh_reset_states_draws_new_reset_states():
+    env = envs.training_env(delayed(RandomStart(terminate_at=10_000), delay=1, episode_length=2), num_envs=4)
+    state = env.reset(jax.random.PRNGKey(0))
+    refreshed = jax.jit(lambda s, k: brax_compat.refresh_reset_states(env, s, k))(state, jax.random.PRNGKey(1))
+    old, new = np.asarray(state.info["first_obs"][:, 0]), np.asarray(refreshed.info["first_obs"][:, 0])
+    assert not np.array_equal(old, new) and len(set(new.tolist())) == 4
+    np.testing.assert_array_equal(refreshed.obs, state.obs)  # the running episodes are untouched
+    # and the next auto-reset starts from the new states
+    for _ in range(2):
+        refreshed = env.step(refreshed, jnp.zeros((4, 1)))
+    np.testing.assert_array_equal(refreshed.obs[:, 0], new)
+    assert envs.refresh_reset_states is brax_compat.refresh_reset_states  # the old name, for now
+
+
+def test_refresh_reset_states_names_what_is_missing():
+    env = delayed(RandomStart(), delay=1, episode_length=2)  # no AutoResetWrapper
+    with pytest.raises(brax_compat.BraxVersionError, match=r"no first_pipeline_state, first_obs .*brax 0\.\d+"):
+        brax_compat.refresh_reset_states(env, env.reset(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+
+
+def test_the_fluid_patch_is_idempotent():
+    from brax import fluid
+
+    brax_compat.patch_fluid_clip()
+    patched = fluid.jp
+    brax_compat.patch_fluid_clip()
+    assert fluid.jp is patched
+    np.testing.assert_array_equal(fluid.jp.clip(jnp.array([-1.0, 0.5, 2.0]), a_min=0.0, a_max=1.0), [0.0, 0.5, 1.0])
+    np.testing.assert_array_equal(fluid.jp.clip(jnp.array([-1.0, 2.0]), min=0.0), [0.0, 2.0])
+    assert fluid.jp.sum is jnp.sum
+
+
+def test_only_the_missing_warp_lines_are_filtered():
+    text = ("Failed to import warp: No module named 'warp'\nsomething else\n"
+            "Failed to import mujoco_warp: No module named 'warp'\n"
+            "Failed to import warp: libcuda.so: cannot open shared object file\n")
+    assert brax_compat.without_missing_warp(text) == (
+        "something else\nFailed to import warp: libcuda.so: cannot open shared object file\n")
+
+
+def test_building_an_env_prints_nothing_but_ours():
+    """No MJX backend probing, no Brax maintenance warning: a fresh process that imports dcnjax
+    and builds an MJX env writes nothing to stdout or stderr."""
+    code = "import dcnjax; dcnjax.envs.make_env('inverted_pendulum')"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout == "" and out.stderr == "", (out.stdout, out.stderr)
