@@ -19,6 +19,7 @@ calls it once per batch, so episodes start from the environment's random initial
 from __future__ import annotations
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from brax import envs as brax_envs
 from brax.envs.wrappers import training as brax_wrappers
@@ -48,7 +49,35 @@ def _patch_brax_fluid_clip() -> None:
     fluid.jp = shim
 
 
+def _patch_brax_model_validation() -> None:
+    """Brax 0.14.2's ``mjcf.validate_model`` (the generalized pipeline: swimmer) reads
+    ``MjModel.geom_solmix``, which MuJoCo 4.1 removed. Where the field is missing, validate a
+    view of the model that reports it as uniform (the only value the check accepts); nothing
+    else changes. A no-op on MuJoCo versions that still have the field."""
+    from brax.io import mjcf
+
+    original = mjcf.validate_model
+    if getattr(original, "_dcnjax_solmix", False):
+        return
+
+    class _UniformSolmix:
+        def __init__(self, model):
+            self._model = model
+
+        def __getattr__(self, name):
+            if name == "geom_solmix":
+                return np.ones((self._model.ngeom,))
+            return getattr(self._model, name)
+
+    def validate_model(mj) -> None:
+        return original(mj if hasattr(mj, "geom_solmix") else _UniformSolmix(mj))
+
+    validate_model._dcnjax_solmix = True
+    mjcf.validate_model = validate_model
+
+
 _patch_brax_fluid_clip()
+_patch_brax_model_validation()
 
 class Corridor(brax_envs.Env):
     """A small delayed-reward task with directed structure, for positive controls (pure JAX).

@@ -129,3 +129,16 @@ def test_refreshed_reset_states_differ_between_batches():
     _, (first, second) = two_batches(jax.random.PRNGKey(0))
     assert len(set(np.asarray(first).tolist())) == 4  # each env its own start
     assert not np.array_equal(first, second)  # and new ones for the next batch
+
+
+def test_swimmer_model_passes_brax_validation_on_this_mujoco():
+    """Brax's generalized pipeline validates the swimmer's model on reset; on MuJoCo >= 4.1
+    (no ``geom_solmix``) that failed until dcnjax.envs patched the check."""
+    from brax.io import mjcf
+
+    import dcnjax.envs  # noqa: F401  (applies the patch)
+
+    from brax import envs as brax_envs
+
+    env = brax_envs.get_environment("swimmer", backend="generalized")
+    mjcf.validate_model(env.sys.mj_model)  # raised AttributeError on MuJoCo 4.1
