@@ -7,10 +7,11 @@ Nothing here runs on import; each function is called where it is needed:
   maintained: a user sees only dcnjax's own output. :mod:`dcnjax` calls it first thing.
 - :func:`refresh_reset_states` gives a training env's states new start states for Brax's
   auto-reset, by replacing two private fields of Brax's ``AutoResetWrapper``.
-- :func:`patch_fluid_clip` mends Brax's fluid model (swimmer) for JAX >= 0.10;
-  :func:`dcnjax.envs.make_env` calls it.
+- :func:`patch_fluid_clip` mends Brax's fluid model (swimmer) for JAX >= 0.10, and
+  :func:`patch_model_validation` Brax's model check (swimmer) for MuJoCo >= 4.1;
+  :func:`dcnjax.envs.make_env` calls both.
 
-The last two depend on Brax internals that may change, so they check the installed version:
+The last three depend on Brax internals that may change, so they check the installed version:
 :data:`SUPPORTED` (Brax 0.12 to 0.14.x), and that what they edit is there; otherwise they raise
 :class:`BraxVersionError`, naming the installed Brax.
 """
@@ -27,6 +28,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 #: The Brax versions these couplings are written for: >= the first, < the second.
 SUPPORTED: tuple[tuple[int, int], tuple[int, int]] = ((0, 12), (0, 15))
@@ -172,3 +174,39 @@ def patch_fluid_clip() -> None:
     shim.clip = clip
     shim._dcnjax_clip_shim = True
     fluid.jp = shim
+
+
+def patch_model_validation() -> None:
+    """Brax 0.14.2's ``mjcf.validate_model`` (run by the generalized pipeline: swimmer) reads
+    ``MjModel.geom_solmix``, which MuJoCo 4.1 removed. Where the field is missing, validate a
+    view of the model that reports it as uniform (the only value the check accepts); nothing
+    else changes. A no-op on MuJoCo versions that still have the field, and when applied.
+
+    Raises:
+      BraxVersionError: if the installed Brax is not a supported one, or has no
+        ``brax.io.mjcf.validate_model`` to wrap.
+    """
+    feature = "dcnjax.brax_compat.patch_model_validation"
+    check_brax_version(feature)
+    from brax.io import mjcf
+
+    original = getattr(mjcf, "validate_model", None)
+    if original is None:
+        raise _unsupported(feature, "brax.io.mjcf has no validate_model")
+    if getattr(original, "_dcnjax_solmix", False):
+        return  # applied already
+
+    class _UniformSolmix:
+        def __init__(self, model):
+            self._model = model
+
+        def __getattr__(self, name):
+            if name == "geom_solmix":
+                return np.ones((self._model.ngeom,))
+            return getattr(self._model, name)
+
+    def validate_model(mj) -> None:
+        return original(mj if hasattr(mj, "geom_solmix") else _UniformSolmix(mj))
+
+    validate_model._dcnjax_solmix = True
+    mjcf.validate_model = validate_model

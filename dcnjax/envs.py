@@ -175,6 +175,7 @@ def make_env(
     validation.check_positive_int("episode_length", episode_length)
     validation.check_positive_int("delay", delay)
     brax_compat.patch_fluid_clip()  # swimmer's fluid model, on JAX >= 0.10
+    brax_compat.patch_model_validation()  # swimmer's model check, on MuJoCo >= 4.1
     env = brax_envs.get_environment(name, backend=backend or ENVIRONMENTS[name], **env_kwargs)
     env = brax_wrappers.EpisodeWrapper(env, episode_length, action_repeat=1)
     return DelayedRewardWrapper(env, delay)
@@ -195,8 +196,3 @@ def training_env(env: brax_envs.Env, num_envs: int) -> brax_envs.Env:
     validation.check_positive_int("num_envs", num_envs)
     env = brax_wrappers.AutoResetWrapper(NextObservationWrapper(env))
     return brax_wrappers.VmapWrapper(env, batch_size=num_envs)
-
-
-#: Moved to :func:`dcnjax.brax_compat.refresh_reset_states` (it edits private fields of Brax's
-#: ``AutoResetWrapper``); this alias stays until its callers use the new name.
-refresh_reset_states = brax_compat.refresh_reset_states

@@ -84,3 +84,17 @@ def test_building_an_env_prints_nothing_but_ours():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout == "" and out.stderr == "", (out.stdout, out.stderr)
+
+
+def test_swimmer_model_passes_brax_validation_after_the_patch():
+    """Brax's generalized pipeline validates the swimmer's model on reset; on MuJoCo >= 4.1
+    (no ``geom_solmix``) that raised AttributeError until patch_model_validation. Idempotent."""
+    from brax import envs as brax_envs
+    from brax.io import mjcf
+
+    brax_compat.patch_model_validation()
+    patched = mjcf.validate_model
+    brax_compat.patch_model_validation()
+    assert mjcf.validate_model is patched
+    env = brax_envs.get_environment("swimmer", backend="generalized")
+    mjcf.validate_model(env.sys.mj_model)

@@ -129,3 +129,4 @@ def test_refreshed_reset_states_differ_between_batches():
     _, (first, second) = two_batches(jax.random.PRNGKey(0))
     assert len(set(np.asarray(first).tolist())) == 4  # each env its own start
     assert not np.array_equal(first, second)  # and new ones for the next batch
+
