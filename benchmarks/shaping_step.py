@@ -3,7 +3,7 @@
     python benchmarks/shaping_step.py                                    # CPU, the cpu preset
     python benchmarks/shaping_step.py --preset brax --obs-dim 17 --seeds 8   # a GPU (halfcheetah)
 
-The fused trainer's shaping update (``dcnjax/ppo.py``, per iteration) is: sum the batch into
+The fused trainer's shaping update (``dcnjax/trainer.py``, stages 2–5 of every iteration) is: sum the batch into
 the graph, PageRank (warm-started) and the operator, ``dcn_steps`` Adam steps of the DCN
 loss, then the node potentials and the shaping reward of every transition. This times each
 stage alone, jitted, at a preset's shapes (num_envs × unroll_length transitions, graph_nodes
@@ -57,13 +57,13 @@ def experience(key, T: int, E: int, d: int):
 
 
 def main(args: Args) -> None:
-    cfg = config_lib.preset(args.preset, env="hopper")
-    sconfig = cfg.shaping_config
-    T, E, n = cfg.unroll_length, cfg.num_envs, cfg.graph_nodes
+    cfg = config_lib.preset(args.preset, env="hopper", method="dcn")
+    sconfig = cfg.shaping
+    T, E, n = cfg.unroll_length, cfg.num_envs, sconfig.graph_nodes
     info = provenance.environment_info()
     print(f"device {info['device']}, jax {info['versions']['jax']}; preset {args.preset}: "
-          f"{E} envs × {T} steps, {n} nodes, d = {args.obs_dim}, {cfg.dcn_steps} DCN steps")
-    optimizer = optax.adam(cfg.dcn_learning_rate)
+          f"{E} envs × {T} steps, {n} nodes, d = {args.obs_dim}, {sconfig.dcn_steps} DCN steps")
+    optimizer = optax.adam(sconfig.dcn_learning_rate)
 
     def setup(key):
         k_graph, k_params, k_data = jax.random.split(key, 3)
@@ -84,7 +84,7 @@ def main(args: Args) -> None:
 
     def dcn_training(graph, params, pi, batch):
         M, _ = shaping_lib.graph_operator(graph, sconfig, init=pi)
-        return shaping_lib.fit_network(params, optimizer.init(params), optimizer, graph, M, cfg.dcn_steps, sconfig)[0]
+        return shaping_lib.fit_network(params, optimizer.init(params), optimizer, graph, M, sconfig.dcn_steps, sconfig)[0]
 
     def potentials_and_rewards(graph, params, pi, batch):
         s, s_next, _, done = batch
@@ -95,7 +95,7 @@ def main(args: Args) -> None:
     stages = {
         "graph sums (scatter-adds)": graph_sums,
         "PageRank + operator": operator,
-        f"DCN training ({cfg.dcn_steps} Adam steps, operator included)": dcn_training,
+        f"DCN training ({sconfig.dcn_steps} Adam steps, operator included)": dcn_training,
         "potentials + shaping rewards (operator included)": potentials_and_rewards,
     }
     keys = jax.random.split(jax.random.key(0), args.seeds)
@@ -116,7 +116,7 @@ def main(args: Args) -> None:
     record_benchmark(
         RESULTS, "shaping_step.py",
         f"preset {args.preset}: {E} envs × {T} steps a batch, {n} graph nodes, obs dim {args.obs_dim}, "
-        f"μ = {sconfig.mu}, PageRank warm-started, check every {sconfig.check_every}; median of {args.repeats}.",
+        f"μ = {sconfig.pagerank.mu}, PageRank warm-started, check every {sconfig.pagerank.check_every}; median of {args.repeats}.",
         "\n".join(lines), append=args.record,
     )
 

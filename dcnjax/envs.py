@@ -39,7 +39,7 @@ class Corridor(brax_envs.Env):
     the point; a potential that grows with x says it at every step. There is no termination.
 
     The observation is x, or with ``features`` > 0 also ``features/2`` sinusoids of it. With
-    the one-dimensional observation, use ``graph_assignment="centroids"``: random hyperplanes
+    the one-dimensional observation, use ``ShapingConfig(graph_assignment="centroids")``: random hyperplanes
     through the mean of a line cut it into two nodes only, while random centroids on it cut
     it into a chain of intervals.
     """

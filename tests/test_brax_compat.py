@@ -48,7 +48,6 @@ def test_refresh_reset_states_draws_new_reset_states():
     for _ in range(2):
         refreshed = env.step(refreshed, jnp.zeros((4, 1)))
     np.testing.assert_array_equal(refreshed.obs[:, 0], new)
-    assert envs.refresh_reset_states is brax_compat.refresh_reset_states  # the old name, for now
 
 
 def test_refresh_reset_states_names_what_is_missing():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
-from dcnjax import envs
+from dcnjax import brax_compat, envs
 
 
 class Countdown(Env):
@@ -120,7 +120,7 @@ def test_refreshed_reset_states_differ_between_batches():
         state = env.reset(k0)
         starts = []
         for k in (k1, k2):
-            state = envs.refresh_reset_states(env, state, k)
+            state = brax_compat.refresh_reset_states(env, state, k)
             for _ in range(2):  # one whole episode: it ends and restarts from first_obs
                 state = env.step(state, jnp.zeros((4, 1)))
             starts.append(state.obs[:, 0])
