@@ -1,4 +1,4 @@
-"""The JSON-lines record of runs: atomic writes and appends, and reading it back."""
+"""The JSON-lines record of runs: atomic writes and appends, reading it back, and comparing two."""
 
 from __future__ import annotations
 
@@ -48,3 +48,34 @@ def _jsonable(x):
 def read_records(path: Path) -> list[dict]:
     with open(path, encoding="utf-8") as f:
         return [json.loads(line) for line in f if line.strip()]
+
+
+#: Per-iteration metrics that measure the machine, not the run.
+TIMINGS: tuple[str, ...] = ("wall_time_s",)
+
+
+def _quantities(record: dict) -> dict[str, np.ndarray]:
+    """Everything a study record says about its run's numbers, timings aside."""
+    out = {"final_return": np.asarray(record["final_return"], float)}
+    out.update({f"diagnostics.{k}": np.asarray(v, float) for k, v in record.get("diagnostics", {}).items()})
+    for name in ("true_returns", "delayed_returns", "env_steps"):
+        out[name] = np.asarray(record[name], float)
+    out.update({f"metrics.{k}": np.asarray(v, float) for k, v in record["metrics"].items() if k not in TIMINGS})
+    return out
+
+
+def compare(before: list[dict], after: list[dict], rtol: float = 0.0) -> list[str]:
+    """The differences between two studies' records, one line per run or quantity (empty if
+    none): records paired by (env, method, seed); the final return, the diagnostics and every
+    per-iteration metric (timings aside) compared exactly, or to ``rtol``; NaNs equal NaNs."""
+    key = lambda r: (r["env"], r["method"], r["seed"])
+    a, b = {key(r): r for r in before}, {key(r): r for r in after}
+    problems = [f"{k}: only in {'before' if k in a else 'after'}" for k in sorted(set(a) ^ set(b))]
+    for k in sorted(set(a) & set(b)):
+        qa, qb = _quantities(a[k]), _quantities(b[k])
+        for name in sorted(set(qa) | set(qb)):
+            if name not in qa or name not in qb:
+                problems.append(f"{k} {name}: only in {'before' if name in qa else 'after'}")
+            elif qa[name].shape != qb[name].shape or not np.allclose(qa[name], qb[name], rtol=rtol, atol=0, equal_nan=True):
+                problems.append(f"{k} {name}: differs")
+    return problems

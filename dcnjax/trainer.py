@@ -36,9 +36,11 @@ environments, rollout and PPO batch are split over devices and the rest is repli
 For checkpointing, :func:`make_trainer` exposes the loop in parts: ``init(key)`` and
 ``run(state, start, length)``; a run in chunks computes exactly what ``train`` does.
 
-The environment and the policy are arguments: any unbatched Brax-style env built like
-:func:`dcnjax.envs.make_env`'s, and any :class:`dcnjax.policy.ActorCritic` (default: Brax's MLP
-networks with a tanh-normal policy).
+The environment, the policy and the rollout are arguments: any unbatched Brax-style env built
+like :func:`dcnjax.envs.make_env`'s, any :class:`dcnjax.policy.ActorCritic` (default: Brax's
+MLP networks with a tanh-normal policy), and any ``collect`` with the signature of
+:func:`dcnjax.rollout.collect` (the only function that steps the env: another kind of
+environment brings its own).
 """
 
 from __future__ import annotations
@@ -61,7 +63,8 @@ from dcnjax import shaping as shaping_lib
 from dcnjax.advantages import gae, mix_advantages, standardize
 from dcnjax.config import TrainConfig
 from dcnjax.policy import ActorCritic, mlp_actor_critic
-from dcnjax.rollout import FinishedEpisodes, Rollout, RunningReturns, collect
+from dcnjax import rollout as rollout_lib
+from dcnjax.rollout import FinishedEpisodes, Rollout, RunningReturns
 
 Metrics = dict[str, jax.Array]
 ProgressFn = Callable[[dict[str, Any]], None]
@@ -182,19 +185,12 @@ def shaping_statistics(shaping: shaping_lib.ShapingConfig, graph, node_phi, node
     }
 
 
-def make_train(
-    config: TrainConfig,
-    *,
-    env=None,
-    actor_critic: ActorCritic | None = None,
-    progress: ProgressFn | None = None,
-    mesh: jax.sharding.Mesh | None = None,
-) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
+def make_train(config: TrainConfig, **kwargs) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
     """Build ``train(key) -> (final TrainState, per-iteration metrics)`` for ``config``.
 
-    The arguments are :func:`make_trainer`'s; this is its ``train``.
+    The keyword arguments are :func:`make_trainer`'s; this is its ``train``.
     """
-    return make_trainer(config, env=env, actor_critic=actor_critic, progress=progress, mesh=mesh).train
+    return make_trainer(config, **kwargs).train
 
 
 def make_trainer(
@@ -202,6 +198,7 @@ def make_trainer(
     *,
     env=None,
     actor_critic: ActorCritic | None = None,
+    collect: Callable[..., tuple[Any, RunningReturns, FinishedEpisodes, Rollout]] = rollout_lib.collect,
     progress: ProgressFn | None = None,
     mesh: jax.sharding.Mesh | None = None,
 ) -> Trainer:
@@ -220,6 +217,9 @@ def make_trainer(
         ``info['true_reward']``.
       actor_critic: optional policy and critics (default: :func:`~dcnjax.policy.mlp_actor_critic`
         with ``config.policy_hidden`` / ``config.value_hidden``).
+      collect: the rollout (default :func:`dcnjax.rollout.collect`, for on-device Brax-style
+        envs); called as ``collect(env, actor, params, normalizer, env_state, running, key,
+        unroll_length, split)``.
       progress: optional host function called once per iteration (per seed under ``vmap``)
         with a dict of scalar metrics; it must not block for long.
       mesh: optional one-axis (``"envs"``) device mesh to split the environments over

@@ -1,12 +1,19 @@
-"""Shared fixtures: small graphs of the families the PageRank tests sweep, and a float64 switch."""
+"""Shared fixtures: small graphs of the families the PageRank tests sweep, a float64 switch,
+the small training config the trainer tests run (``fast_config``), environments with a NaN
+injected at a known step (``fast_env``) and a tiny env with known rewards (``toy_env``).
+
+Test modules take these as fixtures; none imports another test module.
+"""
 
 import contextlib
 import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.envs.base import Env, State, Wrapper
 
 # The repository root, so that tests import the benchmarks' helpers as ``benchmarks.<name>``
 # however pytest is started (``python -m pytest`` puts the working directory on the path,
@@ -14,6 +21,137 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+from dcnjax import envs  # noqa: E402  (after the path: this checkout's dcnjax, however pytest starts)
+from dcnjax.config import TrainConfig  # noqa: E402
+from dcnjax.shaping import ShapingConfig  # noqa: E402
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "slow: runs a script or a Python program in a subprocess (minutes on CPU); "
+        "part of the default run, deselect with -m 'not slow'",
+    )
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """The repository root (the working directory of the scripts the slow tests run)."""
+    return ROOT
+
+
+# ---- the trainer's plumbing config ----------------------------------------------------------
+
+#: Brax's trivial ``fast`` env compiles in seconds: the plumbing tests train on it. Six
+#: iterations of 8 envs × 16 steps (the first a warm-up), φ_DCN on a 16-node graph.
+FAST = TrainConfig(
+    env="fast", episode_length=40, delay=5, num_envs=8, unroll_length=16, num_minibatches=4,
+    update_epochs=2, total_steps=8 * 16 * 6, policy_hidden=(16,), value_hidden=(16,),
+    shaping=ShapingConfig(graph_nodes=16, dcn_steps=2, dcn_every=2),
+)
+
+#: An env step inside iteration 3 (of 0–5) of a ``fast_config`` run: where ``fast_env`` poisons.
+POISON_STEP = 3 * FAST.unroll_length + 5
+
+
+@pytest.fixture(scope="session")
+def fast_config() -> TrainConfig:
+    """:data:`FAST`: the small φ_DCN config of the trainer's plumbing tests."""
+    return FAST
+
+
+@pytest.fixture(scope="session")
+def poison_step() -> int:
+    """The global env step at which ``fast_env(poison)`` makes its field NaN (in iteration 3)."""
+    return POISON_STEP
+
+
+class Poison(Wrapper):
+    """Makes one field NaN in every env at one global step (a counter that survives resets)."""
+
+    def __init__(self, env, at: int, field: str):
+        super().__init__(env)
+        self.at, self.field = at, field
+
+    def reset(self, rng):
+        state = self.env.reset(rng)
+        return state.replace(info={**state.info, "poison_t": jnp.zeros(())})
+
+    def step(self, state, action):
+        t = state.info["poison_t"] + 1
+        out = self.env.step(state, action)
+        bad = t == self.at
+        if self.field == "reward":
+            out = out.replace(reward=jnp.where(bad, jnp.nan, out.reward))
+        else:
+            out = out.replace(obs=jnp.where(bad, jnp.nan, out.obs))
+        return out.replace(info={**out.info, "poison_t": t})
+
+
+@pytest.fixture(scope="session")
+def fast_env():
+    """``fast_env(poison=None)``: ``fast_config``'s environment, with ``poison`` ("reward" or
+    "observation") made NaN in every env at step :data:`POISON_STEP` if given."""
+    def make(poison: str | None = None):
+        env = envs.make_env("fast", delay=FAST.delay, episode_length=FAST.episode_length)
+        return env if poison is None else Poison(env, POISON_STEP, poison)
+
+    return make
+
+
+# ---- a tiny env with known rewards ------------------------------------------------------------
+
+class Countdown(Env):
+    """obs = [t], reward r_t = t + 1, terminates after ``terminate_at`` steps (if set)."""
+
+    def __init__(self, terminate_at=None):
+        self.terminate_at = terminate_at
+
+    def reset(self, rng):
+        return State(pipeline_state=None, obs=jnp.zeros(1), reward=jnp.zeros(()), done=jnp.zeros(()), metrics={}, info={})
+
+    def step(self, state, action):
+        t = state.obs[0]
+        done = jnp.zeros(()) if self.terminate_at is None else (t + 1 >= self.terminate_at).astype(jnp.float32)
+        return state.replace(obs=state.obs + 1, reward=t + 1, done=done)
+
+    @property
+    def observation_size(self):
+        return 1
+
+    @property
+    def action_size(self):
+        return 1
+
+    @property
+    def backend(self):
+        return "none"
+
+
+class RandomStart(Countdown):
+    """Countdown whose reset draws a random start time, to see which start states episodes get."""
+
+    def reset(self, rng):
+        start = jax.random.randint(rng, (), 0, 1000).astype(jnp.float32)
+        return super().reset(rng).replace(obs=jnp.full(1, start))
+
+
+@pytest.fixture(scope="session")
+def toy_env():
+    """``toy_env(delay, episode_length, terminate_at=None, random_start=False, num_envs=None)``:
+    :class:`Countdown` (obs [t], reward t + 1; with ``random_start`` a random start time) under
+    a time limit and the reward delay, auto-resetting over ``num_envs`` envs if given."""
+    from brax.envs.wrappers.training import EpisodeWrapper
+
+    def make(delay, episode_length, *, terminate_at=None, random_start=False, num_envs=None):
+        base = (RandomStart if random_start else Countdown)(terminate_at=terminate_at)
+        env = envs.DelayedRewardWrapper(EpisodeWrapper(base, episode_length, action_repeat=1), delay)
+        return env if num_envs is None else envs.training_env(env, num_envs)
+
+    return make
+
+
+# ---- graphs of the PageRank and operator tests ------------------------------------------------
 
 
 @contextlib.contextmanager

@@ -10,8 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dcnjax import brax_compat, envs
-from test_envs import RandomStart, delayed
+from dcnjax import brax_compat
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,9 +26,9 @@ def test_supported_brax_versions_pass(version):
     brax_compat.check_brax_version("some coupling", version)
 
 
-def test_the_couplings_check_the_installed_version(monkeypatch):
+def test_the_couplings_check_the_installed_version(monkeypatch, toy_env):
     monkeypatch.setattr(brax, "__version__", "0.15.1")
-    env = envs.training_env(delayed(RandomStart(), delay=1, episode_length=2), num_envs=2)
+    env = toy_env(delay=1, episode_length=2, random_start=True, num_envs=2)
     state = env.reset(jax.random.PRNGKey(0))
     with pytest.raises(brax_compat.BraxVersionError, match=r"refresh_reset_states supports .* brax 0\.15\.1 is installed"):
         brax_compat.refresh_reset_states(env, state, jax.random.PRNGKey(1))
@@ -37,8 +36,8 @@ def test_the_couplings_check_the_installed_version(monkeypatch):
         brax_compat.patch_fluid_clip()
 
 
-def test_refresh_reset_states_draws_new_reset_states():
-    env = envs.training_env(delayed(RandomStart(terminate_at=10_000), delay=1, episode_length=2), num_envs=4)
+def test_refresh_reset_states_draws_new_reset_states(toy_env):
+    env = toy_env(delay=1, episode_length=2, terminate_at=10_000, random_start=True, num_envs=4)
     state = env.reset(jax.random.PRNGKey(0))
     refreshed = jax.jit(lambda s, k: brax_compat.refresh_reset_states(env, s, k))(state, jax.random.PRNGKey(1))
     old, new = np.asarray(state.info["first_obs"][:, 0]), np.asarray(refreshed.info["first_obs"][:, 0])
@@ -50,8 +49,28 @@ def test_refresh_reset_states_draws_new_reset_states():
     np.testing.assert_array_equal(refreshed.obs[:, 0], new)
 
 
-def test_refresh_reset_states_names_what_is_missing():
-    env = delayed(RandomStart(), delay=1, episode_length=2)  # no AutoResetWrapper
+def test_refreshed_reset_states_differ_between_batches(toy_env):
+    env = toy_env(delay=1, episode_length=2, terminate_at=10_000, random_start=True, num_envs=4)
+
+    @jax.jit
+    def two_batches(key):
+        k0, k1, k2 = jax.random.split(key, 3)
+        state = env.reset(k0)
+        starts = []
+        for k in (k1, k2):
+            state = brax_compat.refresh_reset_states(env, state, k)
+            for _ in range(2):  # one whole episode: it ends and restarts from first_obs
+                state = env.step(state, jnp.zeros((4, 1)))
+            starts.append(state.obs[:, 0])
+        return state, starts
+
+    _, (first, second) = two_batches(jax.random.PRNGKey(0))
+    assert len(set(np.asarray(first).tolist())) == 4  # each env its own start
+    assert not np.array_equal(first, second)  # and new ones for the next batch
+
+
+def test_refresh_reset_states_names_what_is_missing(toy_env):
+    env = toy_env(delay=1, episode_length=2, random_start=True)  # no AutoResetWrapper
     with pytest.raises(brax_compat.BraxVersionError, match=r"no first_pipeline_state, first_obs .*brax 0\.\d+"):
         brax_compat.refresh_reset_states(env, env.reset(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
 
@@ -76,6 +95,7 @@ def test_only_the_missing_warp_lines_are_filtered():
         "something else\nFailed to import warp: libcuda.so: cannot open shared object file\n")
 
 
+@pytest.mark.slow
 def test_building_an_env_prints_nothing_but_ours():
     """No MJX backend probing, no Brax maintenance warning: a fresh process that imports dcnjax
     and builds an MJX env writes nothing to stdout or stderr."""

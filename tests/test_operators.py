@@ -30,23 +30,50 @@ def numpy_digraph_operator(A, mu, variant="self_loops"):
 @pytest.mark.parametrize("solver", ["power", "solve"])
 @pytest.mark.parametrize("mu", [0.01, 0.15])
 def test_digraph_operator_matches_numpy(adjacency_matrix, variant, solver, mu):
+    options = dcnjax.PageRankOptions(mu=mu, solver=solver, tol=1e-13)
     with float64():
-        M, result = dcnjax.digraph_operator_and_pagerank(
-            jnp.asarray(adjacency_matrix), mu, variant=variant, solver=solver, tol=1e-13
-        )
+        M, result = dcnjax.digraph_operator_and_pagerank(jnp.asarray(adjacency_matrix), options, variant=variant)
         ref, xi = numpy_digraph_operator(adjacency_matrix, mu, variant)
         np.testing.assert_allclose(M, ref, atol=1e-9, rtol=0)
         np.testing.assert_allclose(result.pi, xi, atol=1e-10, rtol=0)
         np.testing.assert_array_equal(M, np.asarray(M).T)  # symmetric by construction
-        M_only = dcnjax.digraph_operator(jnp.asarray(adjacency_matrix), mu, variant=variant, solver=solver, tol=1e-13)
+        M_only = dcnjax.digraph_operator(jnp.asarray(adjacency_matrix), options, variant=variant)
         np.testing.assert_array_equal(M_only, M)
+        assert (int(result.iterations) == 0) == (solver == "solve")  # the solver asked for is the one run
+
+
+def test_options_reach_the_power_iteration():
+    """max_iters, check_every, tol and the warm start ``init`` are the power iteration's own:
+    the operator's ξ is exactly dcnjax.pagerank's on P̃ = D̃⁻¹(A + I) with the same settings."""
+    A = GRAPHS["random"]()
+    P = jnp.asarray(row_normalise(A + np.eye(A.shape[0])), jnp.float32)
+    capped = dcnjax.PageRankOptions(mu=0.01, tol=1e-12, max_iters=7, check_every=3)
+    _, result = dcnjax.digraph_operator_and_pagerank(jnp.asarray(A, jnp.float32), capped)
+    reference = dcnjax.pagerank(P, 0.01, tol=1e-12, max_iters=7, check_every=3)
+    assert int(result.iterations) == 7
+    np.testing.assert_allclose(result.pi, reference.pi, atol=1e-6, rtol=0)  # P̃ rounds differently
+    # A loose tolerance stops at the first test after it holds: a multiple of check_every.
+    loose = dcnjax.PageRankOptions(mu=0.15, tol=1e-3, check_every=5)
+    _, result = dcnjax.digraph_operator_and_pagerank(jnp.asarray(A, jnp.float32), loose)
+    reference = dcnjax.pagerank(P, 0.15, tol=1e-3, check_every=5)
+    assert int(result.iterations) == int(reference.iterations) and int(result.iterations) % 5 == 0
+    assert float(result.residual) <= 1e-3
+    np.testing.assert_allclose(result.pi, reference.pi, atol=1e-6, rtol=0)  # P̃ rounds differently
+    # Warm-started from its own answer, the iteration stops at the first test.
+    options = dcnjax.PageRankOptions(mu=0.15, tol=1e-6, check_every=1)
+    _, cold = dcnjax.digraph_operator_and_pagerank(jnp.asarray(A, jnp.float32), options)
+    _, warm = dcnjax.digraph_operator_and_pagerank(jnp.asarray(A, jnp.float32), options, init=cold.pi)
+    assert int(cold.iterations) > 10 and int(warm.iterations) <= 2
+    # μ is the option's: a different teleport gives a different ξ (the negative control).
+    _, other = dcnjax.digraph_operator_and_pagerank(jnp.asarray(A, jnp.float32), dcnjax.PageRankOptions(mu=0.5))
+    assert np.abs(np.asarray(other.pi) - np.asarray(cold.pi)).sum() > 1e-2
 
 
 def test_teleport_variant_has_root_xi_as_unit_eigenvector(adjacency_matrix):
     """With P_pr inside, ξ is stationary for the propagated matrix: M_d √ξ = √ξ, spectrum in [−1, 1]."""
     with float64():
         M, result = dcnjax.digraph_operator_and_pagerank(
-            jnp.asarray(adjacency_matrix), 0.15, variant="teleport", solver="solve"
+            jnp.asarray(adjacency_matrix), dcnjax.PageRankOptions(mu=0.15, solver="solve"), variant="teleport"
         )
         root = np.sqrt(np.asarray(result.pi))
         np.testing.assert_allclose(np.asarray(M) @ root, root, atol=1e-12)

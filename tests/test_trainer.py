@@ -1,21 +1,14 @@
-"""The fused training program: learning, shaping end to end, vmap, determinism, tracing."""
-
-import dataclasses
+"""The fused training program (dcnjax.trainer): learning, shaping end to end, vmap,
+determinism, tracing."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dcnjax import ppo
-from dcnjax.config import TrainConfig, preset
-
-# Brax's trivial `fast` env compiles in seconds: the plumbing tests use it.
-FAST = TrainConfig(
-    env="fast", episode_length=40, delay=5, num_envs=8, unroll_length=16, num_minibatches=4,
-    update_epochs=2, total_steps=8 * 16 * 6, graph_nodes=16, dcn_steps=2, dcn_every=2,
-    policy_hidden=(16,), value_hidden=(16,),
-)
+from dcnjax import trainer
+from dcnjax.config import preset, replace
+from dcnjax.rollout import RunningReturns
 
 
 def leaves_close(a, b, **tol):
@@ -23,9 +16,9 @@ def leaves_close(a, b, **tol):
         np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64), **tol)
 
 
-def test_same_seed_is_bit_identical_and_train_traces_once():
+def test_same_seed_is_bit_identical_and_train_traces_once(fast_config):
     traces = []
-    train_fn = ppo.make_train(FAST)
+    train_fn = trainer.make_train(fast_config)
 
     def counted(key):
         traces.append(1)
@@ -40,13 +33,17 @@ def test_same_seed_is_bit_identical_and_train_traces_once():
         np.testing.assert_array_equal(x, y)
     assert not np.array_equal(first[0].params["policy"]["params"]["hidden_0"]["kernel"],
                               other[0].params["policy"]["params"]["hidden_0"]["kernel"])
+    # Each env's running returns are carried in the state, one entry per env.
+    returns = first[0].episode_returns
+    assert isinstance(returns, RunningReturns)
+    assert returns.true.shape == returns.delayed.shape == (fast_config.num_envs,)
 
 
-@pytest.mark.parametrize("shaping", ["none", "dcn"])
-def test_vmapped_seeds_equal_seeds_trained_one_at_a_time(shaping):
-    cfg = dataclasses.replace(FAST, shaping=shaping)
-    train = ppo.make_train(cfg)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in (3, 4)])
+@pytest.mark.parametrize("method", ["none", "dcn"])
+def test_vmapped_seeds_equal_seeds_trained_one_at_a_time(fast_config, method):
+    train = trainer.make_train(fast_config.with_method(method))
+    keys = trainer.seed_keys([3, 4])
+    np.testing.assert_array_equal(keys, jnp.stack([jax.random.PRNGKey(s) for s in (3, 4)]))
     batched = jax.jit(jax.vmap(train))(keys)
     single = jax.jit(train)
     for i in range(2):
@@ -55,90 +52,60 @@ def test_vmapped_seeds_equal_seeds_trained_one_at_a_time(shaping):
         leaves_close(jax.tree.map(lambda x: x[i], batched[0].params), one[0].params, rtol=1e-4, atol=1e-6)
 
 
-def test_no_shaping_equals_dcn_with_the_shaped_advantage_weighted_zero():
-    """shaping='none' builds no graph; dcn with δ = 1 (and one critic) must update PPO identically,
+def test_no_shaping_equals_dcn_with_the_shaped_advantage_weighted_zero(fast_config):
+    """Plain PPO builds no graph; dcn with δ = 1 (and one critic) must update PPO identically,
     so nothing in the shaping path perturbs the PPO path (RNG streams, batches, losses)."""
     key = jax.random.PRNGKey(5)
-    plain_state, plain = jax.jit(ppo.make_train(dataclasses.replace(FAST, shaping="none")))(key)
+    plain_state, plain = jax.jit(trainer.make_train(fast_config.with_method("none")))(key)
     assert plain_state.shaping is None
-    mixed_cfg = dataclasses.replace(FAST, shaping="dcn", delta=1.0, shaped_critic=False)
-    mixed_state, mixed = jax.jit(ppo.make_train(mixed_cfg))(key)
+    mixed_cfg = replace(fast_config, method="dcn", shaping={"delta": 1.0, "shaped_critic": False})
+    mixed_state, mixed = jax.jit(trainer.make_train(mixed_cfg))(key)
     assert float(np.abs(mixed["shaping_std"]).max()) > 0  # the shaping really ran
     leaves_close(plain_state.params["policy"], mixed_state.params["policy"], rtol=1e-5, atol=1e-6)
     leaves_close(plain_state.params["value"], mixed_state.params["value"], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(plain["true_return"], mixed["true_return"], rtol=1e-5)
     # A negative control: δ < 1 must change the policy.
-    changed_state, _ = jax.jit(ppo.make_train(dataclasses.replace(mixed_cfg, delta=0.5)))(key)
+    changed_state, _ = jax.jit(trainer.make_train(replace(mixed_cfg, shaping={"delta": 0.5})))(key)
     assert not np.allclose(plain_state.params["policy"]["params"]["hidden_0"]["kernel"],
                            changed_state.params["policy"]["params"]["hidden_0"]["kernel"], atol=1e-6)
 
 
 def test_plain_ppo_learns_inverted_pendulum():
     """Random play scores about 7; PPO must balance the pole several times longer within 100k steps."""
-    cfg = preset("cpu", env="inverted_pendulum", shaping="none", delay=1, total_steps=100_352,
+    cfg = preset("cpu", env="inverted_pendulum", method="none", delay=1, total_steps=100_352,
                  num_envs=32, unroll_length=32)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
-    _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(keys)
+    _, metrics = jax.jit(jax.vmap(trainer.make_train(cfg)))(trainer.seed_keys([0, 1]))
     returns = np.asarray(metrics["true_return"])
     assert returns.shape == (2, cfg.num_iterations)
     assert np.all(returns[:, :3] < 30)  # starts near random play
     assert np.all(returns[:, -5:].mean(axis=1) > 40), returns[:, -5:]
 
 
-@pytest.mark.parametrize("shaping", ["gcn", "dcn"])
-def test_shaping_runs_end_to_end_on_mjx(shaping):
-    cfg = preset("cpu", env="inverted_pendulum", shaping=shaping, total_steps=32 * 32 * 6,
-                 num_envs=32, unroll_length=32, graph_nodes=64)
-    state, m = jax.jit(ppo.make_train(cfg))(jax.random.PRNGKey(0))
-    for name in ppo.METRIC_NAMES:
+@pytest.mark.parametrize("method", ["gcn", "dcn"])
+def test_shaping_runs_end_to_end_on_mjx(method):
+    cfg = preset("cpu", env="inverted_pendulum", method=method, total_steps=32 * 32 * 6,
+                 num_envs=32, unroll_length=32, shaping={"graph_nodes": 64})
+    state, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
+    for name in trainer.METRIC_NAMES:
         assert np.all(np.isfinite(m[name])), name
     learning = slice(cfg.warmup_batches, None)
     assert np.all(m["dcn_loss"][learning] > 0) and np.all(m["shaping_std"][learning] > 0)
     assert np.all(m["dcn_loss"][: cfg.warmup_batches] == 0)
     assert np.all(m["env_steps"] == 32 * 32 * np.arange(1, 7))  # the first batch is the warm-up
-    if shaping == "dcn":
+    if method == "dcn":
         assert np.all(m["pagerank_iterations"][learning] >= 1)
-        assert np.all(m["pagerank_residual"][learning] <= cfg.pagerank_tol)
+        assert np.all(m["pagerank_residual"][learning] <= cfg.shaping.pagerank.tol)
     else:
         assert np.all(m["pagerank_iterations"] == 0)
     graph = state.shaping.graph
     assert float(graph.counts.sum()) == cfg.total_steps - cfg.batch_size  # every learning transition
 
 
-def test_progress_callback_streams_every_iteration():
+def test_progress_callback_streams_every_iteration(fast_config):
     seen = []
-    train = jax.jit(ppo.make_train(FAST, progress=lambda m: seen.append(int(m["iteration"]))))
+    train = jax.jit(trainer.make_train(fast_config, progress=lambda m: seen.append(int(m["iteration"]))))
     jax.block_until_ready(train(jax.random.PRNGKey(0)))
-    assert sorted(seen) == list(range(FAST.num_iterations))
-
-
-@pytest.mark.parametrize("bad, message", [
-    (dict(total_steps=10), "less than one iteration"),
-    (dict(num_minibatches=3), "divisible by num_minibatches"),
-    (dict(num_envs=0), "num_envs must be an integer >= 1"),
-    (dict(gamma=1.5), "gamma must lie in"),
-    (dict(delta=-0.1), "delta must lie in"),
-    (dict(mu=0.0), "mu must lie in the open interval"),
-    (dict(env="pong"), "unknown environment 'pong'"),
-    (dict(shaping="rnd"), "shaping must be one of"),
-    (dict(graph_nodes=100), "power of two"),
-    (dict(graph_mode="trajectory", graph_nodes=64), "graph_nodes >= num_envs"),
-    (dict(learning_rate=-1.0), "learning_rate must be a positive number"),
-    (dict(policy_hidden=()), "policy_hidden must be a non-empty tuple"),
-])
-def test_config_validation(bad, message):
-    with pytest.raises(ValueError, match=message):
-        dataclasses.replace(FAST, **bad)
-
-
-def test_presets():
-    for name in ("brax", "seed", "cpu"):
-        cfg = preset(name)
-        assert (cfg.mu, cfg.eta, cfg.delta, cfg.clip_eps, cfg.entropy_coef, cfg.gamma) == (0.01, 10.0, 0.9, 0.1, 0.01, 0.99)
-    seed = preset("seed")
-    assert (seed.num_envs, seed.unroll_length, seed.num_minibatches, seed.learning_rate) == (8, 128, 4, 2.5e-4)
-    with pytest.raises(ValueError, match="unknown preset"):
-        preset("gpu")
+    assert sorted(seen) == list(range(fast_config.num_iterations))
 
 
 #: Correlations and ratios that are NaN when one side is constant: on the 16-node graph of the
@@ -146,15 +113,15 @@ def test_presets():
 UNDEFINED_ON_TINY_GRAPHS = ("potential_return_spearman", "advantage_correlation", "shaping_to_reward_std")
 
 
-@pytest.mark.parametrize("options", [
+@pytest.mark.parametrize("shaping", [
     dict(graph_mode="trajectory", graph_nodes=8 * 16, potential="alpha_beta", label_mode="positive"),
-    dict(operator_variant="teleport", binary_edges=True, graph_assignment="centroids", graph_nodes=12,
-         graph_decay=0.9, shaped_critic=False, pagerank_solver="solve"),
+    dict(variant="teleport", binary_edges=True, graph_assignment="centroids", graph_nodes=12,
+         graph_decay=0.9, shaped_critic=False, pagerank=dict(solver="solve")),
 ])
-def test_graph_and_operator_options_run_end_to_end(options):
-    cfg = dataclasses.replace(FAST, **options)
-    state, m = jax.jit(ppo.make_train(cfg))(jax.random.PRNGKey(0))
-    for name in ppo.METRIC_NAMES:
+def test_graph_and_operator_options_run_end_to_end(fast_config, shaping):
+    cfg = replace(fast_config, shaping=shaping)
+    state, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
+    for name in trainer.METRIC_NAMES:
         if name in ("true_return", "delayed_return"):  # NaN until an episode ends
             continue
         if name in UNDEFINED_ON_TINY_GRAPHS:  # NaN where undefined, never inf
@@ -162,15 +129,15 @@ def test_graph_and_operator_options_run_end_to_end(options):
         else:
             assert np.all(np.isfinite(m[name])), name
     iterations = m["pagerank_iterations"][cfg.warmup_batches:]
-    if cfg.pagerank_solver == "power":
+    if cfg.shaping.pagerank.solver == "power":
         assert np.all(iterations >= 1)
     else:  # the direct solve runs no power steps
         assert np.all(iterations == 0)
-    assert state.shaping.node_phi.shape == (cfg.graph_nodes,)
+    assert state.shaping.node_phi.shape == (cfg.shaping.graph_nodes,)
 
 
-def test_first_update_starts_from_ratio_one():
+def test_first_update_starts_from_ratio_one(fast_config):
     """PPO's importance ratio is 1 before the first step: the update uses the rollout's normaliser."""
-    cfg = dataclasses.replace(FAST, shaping="none", update_epochs=1, num_minibatches=1, learning_rate=1e-12)
-    _, m = jax.jit(ppo.make_train(cfg))(jax.random.PRNGKey(0))
+    cfg = replace(fast_config, method="none", update_epochs=1, num_minibatches=1, learning_rate=1e-12)
+    _, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
     np.testing.assert_allclose(m["approx_kl"], 0.0, atol=1e-6)

@@ -13,10 +13,35 @@ A_OK = jnp.ones((3, 3))
 
 @pytest.mark.parametrize("mu", [0.0, 1.0, -0.1, 1.5, float("nan")])
 def test_mu_outside_open_unit_interval(mu):
+    # The operator and the shaping config take μ inside PageRankOptions, which checks it when built.
     for call in (lambda: dcnjax.pagerank(P_OK, mu), lambda: dcnjax.pagerank_solve(P_OK, mu),
-                 lambda: dcnjax.digraph_operator(A_OK, mu), lambda: dcnjax.ShapingConfig(mu=mu)):
+                 lambda: dcnjax.PageRankOptions(mu=mu),
+                 lambda: dcnjax.digraph_operator(A_OK, dcnjax.PageRankOptions(mu=mu)),
+                 lambda: dcnjax.ShapingConfig(pagerank=dcnjax.PageRankOptions(mu=mu))):
         with pytest.raises(ValueError, match="mu must lie in the open interval"):
             call()
+    # Negative control: an admissible μ goes through every one of them.
+    dcnjax.pagerank(P_OK, 0.5)
+    dcnjax.pagerank_solve(P_OK, 0.5)
+    dcnjax.digraph_operator(A_OK, dcnjax.PageRankOptions(mu=0.5))
+    dcnjax.ShapingConfig(pagerank=dcnjax.PageRankOptions(mu=0.5))
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (dict(solver="lu"), r"solver must be one of \('power', 'solve'\)"),
+        (dict(tol=0.0), "tol must be > 0"),
+        (dict(tol=float("nan")), "tol must be > 0"),
+        (dict(max_iters=0), "max_iters must be an integer >= 1"),
+        (dict(max_iters=2.5), "max_iters must be an integer >= 1"),
+        (dict(check_every=0), "check_every must be an integer >= 1"),
+        (dict(mu="0.1"), "mu must be a number"),
+    ],
+)
+def test_bad_pagerank_options(bad, message):
+    with pytest.raises(ValueError, match=message):
+        dcnjax.PageRankOptions(**bad)
 
 
 @pytest.mark.parametrize("fn", [dcnjax.digraph_operator, dcnjax.gcn_operator])
@@ -97,10 +122,54 @@ def test_bad_shaping_calls():
         dcnjax.potential(params, g, s, node_phi=jnp.zeros(3))
     with pytest.raises(ValueError, match=r"obs must have shape \(\.\.\., 3\)"):
         dcnjax.potential(params, g, jnp.zeros((5, 2)))
-    for bad in (dict(operator="sparse"), dict(variant="x"), dict(solver="lu"), dict(potential="alpha"),
-                dict(classes=1), dict(hidden=0), dict(tol=0.0), dict(eta=-1.0), dict(max_iters=0)):
-        with pytest.raises(ValueError):
-            dcnjax.ShapingConfig(**bad)
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (dict(operator="sparse"), "operator must be one of"),
+        (dict(variant="x"), "variant must be one of"),
+        (dict(potential="alpha"), "potential must be one of"),
+        (dict(classes=1), "classes must be an integer >= 2"),
+        (dict(hidden=0), "hidden must be an integer >= 1"),
+        (dict(eta=-1.0), "eta must be >= 0"),
+        # The PageRank settings are a PageRankOptions, not a bare μ.
+        (dict(pagerank=0.01), "pagerank must be a PageRankOptions"),
+        # The fields the trainer's shaping stages read.
+        (dict(label_source="value"), "label_source must be one of"),
+        (dict(label_mode="sigmoid"), "label_mode must be one of"),
+        (dict(label_prior=-1.0), "label_prior must be a finite number >= 0"),
+        (dict(label_min_visits=float("inf")), "label_min_visits must be a finite number >= 0"),
+        (dict(graph_nodes=0), "graph_nodes must be an integer >= 1"),
+        (dict(graph_nodes=6), "needs graph_nodes to be a power of two"),
+        (dict(graph_mode="tree"), "graph_mode must be one of"),
+        (dict(graph_assignment="kmeans"), "graph_assignment must be one of"),
+        (dict(graph_decay=0.0), r"graph_decay must lie in \(0, 1\]"),
+        (dict(graph_statistics="live"), "graph_statistics must be one of"),
+        (dict(graph_freeze_iteration=-1), "graph_freeze_iteration must be an integer >= 0"),
+        (dict(dcn_every=0), "dcn_every must be an integer >= 1"),
+        (dict(dcn_steps=0), "dcn_steps must be an integer >= 1"),
+        (dict(dcn_learning_rate=0.0), "dcn_learning_rate must be a positive number"),
+        (dict(label_lambda=1.5), r"label_lambda must lie in \[0, 1\]"),
+        (dict(scale=-1.0), "scale must be >= 0"),
+        (dict(delta=1.5), r"delta must lie in \[0, 1\]"),
+        (dict(potential_control="random"), "potential_control must be one of"),
+    ],
+)
+def test_bad_shaping_config(bad, message):
+    with pytest.raises(ValueError, match=message):
+        dcnjax.ShapingConfig(**bad)
+
+
+def test_shaping_config_accepts_its_edge_values():
+    """Negative control for the rejections above: the boundary values that are allowed."""
+    dcnjax.ShapingConfig(
+        delta=0.0, label_lambda=1.0, graph_decay=1.0, scale=0.0, eta=0.0, label_prior=0.0,
+        graph_freeze_iteration=0, graph_nodes=1,
+    )
+    # Any capacity is fine when simhash does not split the space.
+    dcnjax.ShapingConfig(graph_nodes=6, graph_assignment="centroids")
+    dcnjax.ShapingConfig(graph_nodes=6, graph_mode="trajectory")
 
 
 def test_bad_loss_inputs():
