@@ -22,6 +22,7 @@ from typing import Sequence, TypeVar
 
 import tyro
 
+from dcnjax import validation
 from dcnjax.config import PRESETS
 
 Args = TypeVar("Args")
@@ -44,8 +45,11 @@ def parse(args_type: type[Args], argv: Sequence[str] | None = None, *, descripti
     name = pre.parse_known_args(argv)[0].preset or args_type.__dataclass_fields__["preset"].default
     if name not in PRESETS:
         raise fail(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+    default = dataclasses.replace(args_type(), preset=name, config=PRESETS[name])
+    with validation.deferred():  # tyro would report a nested config's refusal as its own error
+        args = tyro.cli(args_type, default=default, args=argv, description=description)
     try:
-        default = dataclasses.replace(args_type(), preset=name, config=PRESETS[name])
-        return tyro.cli(args_type, default=default, args=argv, description=description)
+        validation.validate_tree(args)
     except ValueError as e:  # a flag's value failed the config's validation
         raise fail(str(e)) from None
+    return args

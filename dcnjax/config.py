@@ -90,6 +90,8 @@ class TrainConfig:
     set it from --methods."""
 
     def __post_init__(self):
+        if validation.is_deferred():
+            return
         validate(self)
 
     @property
@@ -206,6 +208,7 @@ def replace(config: TrainConfig, *, method: Method | None = None, **changes) -> 
     0.05}}`` replaces those fields of the nested configs; ``method=`` then sets the method."""
     shaping = changes.pop("shaping", dataclasses.MISSING)
     if isinstance(shaping, dict):
+        shaping = dict(shaping)  # the caller's dict stays as it was
         base = config.shaping or ShapingConfig()
         pagerank = shaping.pop("pagerank", None)
         if isinstance(pagerank, dict):

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from dcnjax.advantages import gae
 
-#: The per-iteration diagnostics the trainer records (:data:`dcnjax.ppo.METRIC_NAMES`), in
+#: The per-iteration diagnostics the trainer records (:data:`dcnjax.trainer.METRIC_NAMES`), in
 #: report order: ``shaping_to_reward_std`` std F / std of the reward PPO learns from;
 #: ``shaping_advantage_share`` std of GAE(F) with zero values / std A_Φ
 #: (:func:`shaping_advantage_share`); ``advantage_correlation`` Pearson(A, A_Φ);

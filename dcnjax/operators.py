@@ -78,6 +78,8 @@ def digraph_operator_and_pagerank(
       of the graph, not of network parameters).
     """
     validation.check_adjacency("A", A)
+    if not isinstance(options, PageRankOptions):
+        raise ValueError(f"options must be a PageRankOptions (e.g. PageRankOptions(mu={options!r})), got {options!r}")
     validation.check_choice("variant", variant, DIGRAPH_VARIANTS)
     A = jax.lax.stop_gradient(jnp.asarray(A, jnp.result_type(A, jnp.float32)))
     if variant == "self_loops":

@@ -53,12 +53,14 @@ class PageRankOptions:
     """Power iteration: steps per convergence test."""
 
     def __post_init__(self):
+        if validation.is_deferred():
+            return
         validation.check_open_unit_interval("mu", self.mu)
         validation.check_choice("solver", self.solver, PAGERANK_SOLVERS)
         validation.check_positive_int("max_iters", self.max_iters)
         validation.check_positive_int("check_every", self.check_every)
-        if not self.tol > 0:
-            raise ValueError(f"tol must be > 0, got {self.tol!r}")
+        if not (isinstance(self.tol, (int, float)) and 0 < self.tol < float("inf")):
+            raise ValueError(f"tol must be a finite number > 0, got {self.tol!r}")
 
 
 class PageRankResult(NamedTuple):

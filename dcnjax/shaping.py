@@ -111,6 +111,8 @@ class ShapingConfig:
     """Negative control: shape with Φ permuted across nodes once per run, or with its mean everywhere."""
 
     def __post_init__(self):
+        if validation.is_deferred():
+            return
         validation.check_choice("operator", self.operator, OPERATORS)
         validation.check_choice("variant", self.variant, DIGRAPH_VARIANTS)
         validation.check_choice("potential", self.potential, POTENTIALS)

@@ -144,6 +144,17 @@ def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict,
     return batch
 
 
+def _flattened(flags: dict, prefix: str = "") -> dict:
+    """Nested flags as one dict with dotted names (``config.shaping.delta``)."""
+    out = {}
+    for key, value in flags.items():
+        if isinstance(value, dict):
+            out.update(_flattened(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
 def prepare_out(args: StudyArgs, seeds: list[int]) -> Path:
     """Create (or, with --resume, check) the output folder before anything compiles."""
     out = args.out or Path("runs") / f"mujoco_delayed-{datetime.datetime.now():%Y%m%d-%H%M%S}"
@@ -154,8 +165,8 @@ def prepare_out(args: StudyArgs, seeds: list[int]) -> Path:
             raise fail(f"--resume: {out} holds no study (no study.json) to resume")
         saved = json.loads(study_file.read_text(encoding="utf-8"))
         if saved != identity:
-            diff = sorted(k for k in set(saved["flags"]) | set(identity["flags"])
-                          if saved["flags"].get(k) != identity["flags"].get(k))
+            before, now = _flattened(saved["flags"]), _flattened(identity["flags"])
+            diff = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
             raise fail(f"--resume: {out} was written with different flags ({', '.join(diff) or 'seeds'}); "
                        f"repeat the original flags or choose another --out")
         return out
@@ -227,13 +238,13 @@ def main(args: StudyArgs) -> Path:
                                         progress=trackers[key], meta={"env": key[0], "method": key[1]})
                  for key, cfg in todo.items()}
     workers = args.compile_workers or compilation.default_workers(2 * len(todo))
-    print(f"compiling {2 * len(todo)} programs on {workers} threads ...", flush=True)
-    t0 = time.perf_counter()
-    compiled = compilation.compile_all(
-        {(key, part): lower for key, run in resumable.items() for part, lower in run.lower().items()}, workers
-    )
-    print(f"compiled in {time.perf_counter() - t0:.1f} s", flush=True)
     try:
+        print(f"compiling {2 * len(todo)} programs on {workers} threads ...", flush=True)
+        t0 = time.perf_counter()
+        compiled = compilation.compile_all(
+            {(key, part): lower for key, run in resumable.items() for part, lower in run.lower().items()}, workers
+        )
+        print(f"compiled in {time.perf_counter() - t0:.1f} s", flush=True)
         for key, cfg in todo.items():
             label = labels[key]
             programs = {part: compiled[key, part] for part in ("init", "run")}

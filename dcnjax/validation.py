@@ -8,10 +8,42 @@ argument is a concrete array or Python scalar, i.e. when a function is called ea
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import dataclasses
 from typing import Any
 
 import jax
 import numpy as np
+
+
+_DEFERRED: contextvars.ContextVar[bool] = contextvars.ContextVar("dcnjax_validation_deferred", default=False)
+
+
+@contextlib.contextmanager
+def deferred():
+    """Inside this block, config dataclasses skip their checks on construction (see
+    :func:`validate_tree`): a command-line parser can build a config tree and have it checked
+    afterwards, so that the first bad field raises its own ``ValueError``."""
+    token = _DEFERRED.set(True)
+    try:
+        yield
+    finally:
+        _DEFERRED.reset(token)
+
+
+def is_deferred() -> bool:
+    """True inside :func:`deferred`."""
+    return _DEFERRED.get()
+
+
+def validate_tree(x: Any) -> None:
+    """Run the construction checks of every dataclass in ``x``, the innermost first: each is
+    rebuilt with :func:`dataclasses.replace`, which calls its ``__post_init__``."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        for field in dataclasses.fields(x):
+            validate_tree(getattr(x, field.name))
+        dataclasses.replace(x)
 
 
 def is_concrete(x: Any) -> bool:

@@ -29,15 +29,9 @@ from dcnjax.shaping import ShapingConfig  # noqa: E402
 
 def pytest_configure(config):
     config.addinivalue_line(
-        "markers", "slow: runs a script or a Python program in a subprocess (minutes on CPU); "
-        "part of the default run, deselect with -m 'not slow'",
+        "markers", "slow: runs a script or a Python program in a subprocess (its own start-up and "
+        "compiles: seconds to minutes on CPU); part of the default run, deselect with -m 'not slow'",
     )
-
-
-@pytest.fixture(scope="session")
-def repo_root() -> Path:
-    """The repository root (the working directory of the scripts the slow tests run)."""
-    return ROOT
 
 
 # ---- the trainer's plumbing config ----------------------------------------------------------

@@ -10,22 +10,35 @@ import sys
 import textwrap
 from pathlib import Path
 
+import jax
+import numpy as np
+import pytest
+from jax.sharding import Mesh
+
+from dcnjax import devices, trainer
+from dcnjax.config import TrainConfig
+from dcnjax.pagerank import PageRankOptions
+from dcnjax.shaping import ShapingConfig
+
 ROOT = Path(__file__).resolve().parents[1]
 
+#: The program the 4-device process runs; ``FAST`` is set from conftest's ``fast_config`` (its repr).
 PROGRAM = textwrap.dedent("""
-    import dataclasses, sys
-    sys.path.insert(0, "tests")
+    import dataclasses
     import jax, jax.numpy as jnp, numpy as np
-    from dcnjax import ppo, devices
-    from test_trainer import FAST
+    from dcnjax import trainer, devices
+    from dcnjax.config import TrainConfig
+    from dcnjax.pagerank import PageRankOptions
+    from dcnjax.shaping import ShapingConfig
 
+    FAST = {config}
     assert jax.device_count() == 4, jax.devices()
-    for shaping in ("none", "dcn"):
-        cfg = dataclasses.replace(FAST, shaping=shaping)
+    for method in ("none", "dcn"):
+        cfg = FAST.with_method(method)
         key = jax.random.PRNGKey(7)
-        one_state, one = jax.jit(ppo.make_train(cfg))(key)
+        one_state, one = jax.jit(trainer.make_train(cfg))(key)
         mesh = devices.env_mesh(4)
-        many_state, many = jax.jit(ppo.make_train(cfg, mesh=mesh))(key)
+        many_state, many = jax.jit(trainer.make_train(cfg, mesh=mesh))(key)
         # The environments really are split over the four devices.
         obs = many_state.env_state.obs
         assert len(obs.sharding.device_set) == 4 and obs.sharding.shard_shape(obs.shape)[0] == cfg.num_envs // 4
@@ -33,16 +46,16 @@ PROGRAM = textwrap.dedent("""
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
         for name in ("true_return", "env_steps", "policy_loss", "value_loss", "dcn_loss", "pagerank_iterations"):
             np.testing.assert_allclose(one[name], many[name], rtol=1e-4, atol=1e-5, err_msg=name)
-        if shaping == "dcn":  # one shared graph: every device's transitions are counted once
+        if method == "dcn":  # one shared graph: every device's transitions are counted once
             np.testing.assert_array_equal(one_state.shaping.graph.counts, many_state.shaping.graph.counts)
             assert float(many_state.shaping.graph.counts.sum()) == cfg.num_envs * cfg.unroll_length * (cfg.num_iterations - 1)
         # Seeds vmapped on top of the device split.
-        keys = ppo.seed_keys([1, 2])
-        vm = jax.jit(jax.vmap(ppo.make_train(cfg, mesh=mesh)))(keys)[1]
-        solo = jax.jit(ppo.make_train(cfg))(keys[1])[1]
+        keys = trainer.seed_keys([1, 2])
+        vm = jax.jit(jax.vmap(trainer.make_train(cfg, mesh=mesh)))(keys)[1]
+        solo = jax.jit(trainer.make_train(cfg))(keys[1])[1]
         np.testing.assert_allclose(vm["policy_loss"][1], solo["policy_loss"], rtol=1e-4, atol=1e-5)
     try:
-        ppo.make_trainer(dataclasses.replace(FAST, num_envs=6), mesh=mesh)
+        trainer.make_trainer(dataclasses.replace(FAST, num_envs=6), mesh=mesh)
     except ValueError as e:
         assert "divisible" in str(e), e
     else:
@@ -51,24 +64,20 @@ PROGRAM = textwrap.dedent("""
 """)
 
 
-def test_sharded_training_equals_one_device():
+@pytest.mark.slow
+def test_sharded_training_equals_one_device(fast_config):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-c", PROGRAM], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    names = {"TrainConfig": TrainConfig, "ShapingConfig": ShapingConfig, "PageRankOptions": PageRankOptions}
+    assert eval(repr(fast_config), names) == fast_config  # the program gets this very config
+    program = PROGRAM.format(config=repr(fast_config))
+    proc = subprocess.run([sys.executable, "-c", program], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-4000:]
 
 
-def test_mesh_must_divide_the_environments():
-    import pytest
-    from jax.sharding import Mesh
-    import numpy as np
-    import jax
-
-    from dcnjax import devices, ppo
-    from test_trainer import FAST
-
+def test_mesh_must_divide_the_environments(fast_config):
     mesh = Mesh(np.array(jax.devices()[:1] * 1), ("envs",))
-    ppo.make_trainer(FAST, mesh=mesh)  # 8 envs over 1 device: fine
+    trainer.make_trainer(fast_config, mesh=mesh)  # 8 envs over 1 device: fine
     with pytest.raises(ValueError, match="devices"):
         devices.env_mesh(jax.device_count() + 1)
     with pytest.raises(ValueError, match="axis"):
-        ppo.make_trainer(FAST, mesh=Mesh(np.array(jax.devices()[:1]), ("batch",)))
+        trainer.make_trainer(fast_config, mesh=Mesh(np.array(jax.devices()[:1]), ("batch",)))

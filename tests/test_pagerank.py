@@ -1,5 +1,6 @@
 """PageRank (docs/method.md §2) against an eigenvector reference, the linear solve and networkx."""
 
+import dataclasses
 import math
 
 import jax
@@ -192,3 +193,30 @@ def test_sparse_matrix_is_validated():
         dcnjax.pagerank(sparse.BCOO.fromdense(-jnp.eye(3)), 0.01)
     with pytest.raises(ValueError, match="check_every"):
         dcnjax.pagerank(jnp.eye(3), 0.01, check_every=0)
+
+
+def test_pagerank_options_defaults_frozen_and_hashable():
+    """The settings the operator and the shaping config pass on: Table 1's μ and the power
+    iteration's defaults; frozen and hashable, so that a jitted function can take them static."""
+    options = dcnjax.PageRankOptions()
+    assert (options.mu, options.solver, options.tol, options.max_iters, options.check_every) == (
+        0.01, "power", 1e-6, 10_000, 8,
+    )
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        options.mu = 0.5
+    assert options == dcnjax.PageRankOptions() and hash(options) == hash(dcnjax.PageRankOptions())
+    assert options != dcnjax.PageRankOptions(mu=0.15)
+    traces = []
+
+    def xi(A, opts):
+        traces.append(opts)
+        return dcnjax.digraph_operator_and_pagerank(A, opts)[1].pi
+
+    f = jax.jit(xi, static_argnums=1)
+    A = random_weighted(8, seed=4)
+    out = f(jnp.asarray(A, jnp.float32), dcnjax.PageRankOptions(mu=0.15))
+    f(jnp.asarray(A, jnp.float32), dcnjax.PageRankOptions(mu=0.15))  # equal options: no retrace
+    assert len(traces) == 1
+    np.testing.assert_allclose(out, stationary_by_eigenvector(row_normalise(A + np.eye(8)), 0.15), atol=1e-5)
+    f(jnp.asarray(A, jnp.float32), dcnjax.PageRankOptions(mu=0.5))  # other options: a new trace
+    assert len(traces) == 2

@@ -12,35 +12,43 @@ into the advantage; a second critic trained on the shaped return learns V − Φ
 of it, as PBRS theory says it would with an exact critic), δ = 0.5, and centroid nodes, which cut
 the one-dimensional state into a chain of intervals (the ``control`` preset). The figures of
 these runs are recorded by ``experiments/positive_control.py``
-(``experiments/results/positive_control_cpu/``).
+(``experiments/results/positive_control_cpu/``), whose first three arms these are.
 """
-
-import dataclasses
 
 import jax
 import numpy as np
 import pytest
 
-from dcnjax import ppo
-from dcnjax.config import preset
+from dcnjax import trainer
+from dcnjax.config import preset, replace
 
 CONTROL = preset("control")
 SEEDS = list(range(8))  # development seeds
+#: experiments/positive_control.py's first three arms, as dcnjax.config.replace takes them.
+ARMS = {
+    "ppo": dict(method="none"),
+    "dcn": dict(method="dcn"),
+    "shuffled": dict(method="dcn", shaping=dict(potential_control="shuffled")),
+}
 
 
 def train(**changes):
-    cfg = dataclasses.replace(CONTROL, **changes)
-    _, metrics = jax.jit(jax.vmap(ppo.make_train(cfg)))(ppo.seed_keys(SEEDS))
+    cfg = replace(CONTROL, **changes)
+    _, metrics = jax.jit(jax.vmap(trainer.make_train(cfg)))(trainer.seed_keys(SEEDS))
     return {k: np.asarray(v) for k, v in metrics.items()}
 
 
 @pytest.fixture(scope="module")
 def runs():
-    return {
-        "ppo": train(shaping="none"),
-        "dcn": train(shaping="dcn"),
-        "shuffled": train(shaping="dcn", potential_control="shuffled"),
-    }
+    return {arm: train(**changes) for arm, changes in ARMS.items()}
+
+
+def test_the_arms_are_the_control_presets():
+    ppo, dcn, shuffled = (replace(CONTROL, **changes) for changes in ARMS.values())
+    assert CONTROL.env == "corridor" and CONTROL.delay == 20 and CONTROL.num_iterations == 80
+    assert ppo.shaping is None and dcn == CONTROL
+    assert (dcn.shaping.delta, dcn.shaping.shaped_critic, dcn.shaping.graph_assignment) == (0.5, False, "centroids")
+    assert shuffled.shaping == replace(CONTROL, shaping={"potential_control": "shuffled"}).shaping != dcn.shaping
 
 
 def area(metrics):

@@ -5,8 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import profiling
-from dcnjax import ppo
-from test_trainer import FAST
+from dcnjax import trainer
 
 
 def scoped(x):
@@ -64,11 +63,11 @@ ENTRY %main () -> f32[] {
     assert profiling.scope_of(table["i"][1], ("outer", "inner")) == "other"
 
 
-def test_every_trainer_stage_is_a_scope_of_the_compiled_program():
+def test_every_trainer_stage_is_a_scope_of_the_compiled_program(fast_config):
     """Renaming a stage's named_scope (or losing it in a refactor) breaks the profile table."""
-    compiled = jax.jit(ppo.make_train(FAST)).lower(jax.random.PRNGKey(0)).compile()
-    scopes = {profiling.scope_of(op_name, ppo.STAGES) for _, op_name in profiling.instructions(compiled.as_text()).values()}
-    assert set(ppo.STAGES) <= scopes
+    compiled = jax.jit(trainer.make_train(fast_config)).lower(jax.random.PRNGKey(0)).compile()
+    scopes = {profiling.scope_of(op_name, trainer.STAGES) for _, op_name in profiling.instructions(compiled.as_text()).values()}
+    assert set(trainer.STAGES) <= scopes
 
 
 def test_attribute_maps_kernel_names_skips_control_flow_and_keeps_unnamed_time_apart():

@@ -1,6 +1,8 @@
-"""Potential-based shaping (eqs. 7–9): telescoping, termination, and policy invariance."""
+"""Potential-based shaping (eqs. 7–9): telescoping, termination, policy invariance, and the
+config's route to the operator and the DCN loss."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
@@ -148,3 +150,57 @@ def test_potential_is_class_one_probability():
     np.testing.assert_allclose(
         dcnjax.node_potentials(params, g, config), jax.nn.softmax(logits)[:, 1] * pi / pi.max(), atol=1e-6
     )
+
+
+def test_graph_loss_gradients_are_finite_and_nonzero():
+    n, d = 16, 5
+    rng = np.random.default_rng(2)
+    g = dcnjax.create_graph(n, d, key=jax.random.key(0))
+    s = jnp.asarray(rng.normal(size=(64, d)), jnp.float32)
+    s2 = jnp.asarray(rng.normal(size=(64, d)), jnp.float32)
+    r = jnp.asarray(rng.random(64) * (rng.random(64) < 0.3), jnp.float32)
+    g = dcnjax.add_transitions(g, s, s2, r, jnp.zeros(64, bool))
+    for operator in ("dcn", "gcn"):
+        config = dcnjax.ShapingConfig(operator=operator)
+        params = dcnjax.init_params(jax.random.key(3), g, config)
+        M, _ = dcnjax.graph_operator(g, config)
+        (total, parts), grads = jax.value_and_grad(
+            lambda p: (lambda l: (l.total, l))(dcnjax.graph_loss(p, g, M, config)), has_aux=True
+        )(params)
+        leaves = jax.tree.leaves(grads)
+        assert all(np.all(np.isfinite(x)) for x in leaves)
+        assert any(np.abs(x).max() > 0 for x in leaves)
+        assert float(parts.supervised) > 0 and float(parts.propagation) > 0
+
+
+@pytest.mark.parametrize("variant", ["self_loops", "teleport"])
+@pytest.mark.parametrize("binary_edges", [False, True])
+def test_graph_operator_uses_the_configured_pagerank_options(variant, binary_edges):
+    """graph_operator is digraph_operator_and_pagerank on the graph's (binary) adjacency with
+    the config's variant and PageRankOptions, and gcn_operator for φ_GCN."""
+    # A directed graph whose edge pattern is irregular too (the tabular one's binary walk is
+    # close to regular, with a near-uniform ξ): a cycle with shortcuts, counts 1 to 4.
+    onehot = np.eye(S, dtype=np.float32)
+    g = dcnjax.create_graph(S, S, assignment="centroids", centroids=onehot)
+    edges = [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 0), (0, 3), (0, 5), (2, 5), (1, 0)]
+    src = np.array([i for k, (i, j) in enumerate(edges) for _ in range(1 + k % 4)])
+    dst = np.array([j for k, (i, j) in enumerate(edges) for _ in range(1 + k % 4)])
+    g = dcnjax.add_transitions(g, onehot[src], onehot[dst], np.zeros(len(src), np.float32), np.zeros(len(src), bool))
+    options = dcnjax.PageRankOptions(mu=0.15, solver="solve")
+    config = dcnjax.ShapingConfig(pagerank=options, variant=variant, binary_edges=binary_edges)
+    A = dcnjax.adjacency(g, binary=binary_edges)
+    M, result = dcnjax.graph_operator(g, config)
+    M_ref, result_ref = dcnjax.digraph_operator_and_pagerank(A, options, variant=variant)
+    np.testing.assert_allclose(M, M_ref, atol=1e-6)
+    np.testing.assert_allclose(result.pi, result_ref.pi, atol=1e-6)
+    assert int(result.iterations) == 0  # the direct solve, as configured
+    # The power iteration's settings reach it too (a cap of 3 steps, checked every step).
+    capped = dcnjax.ShapingConfig(pagerank=dcnjax.PageRankOptions(mu=0.15, max_iters=3, check_every=1),
+                                  variant=variant, binary_edges=binary_edges)
+    assert int(dcnjax.graph_operator(g, capped)[1].iterations) == 3
+    # Negative control: the default μ = 0.01 gives another ξ.
+    default = dcnjax.graph_operator(g, dcnjax.ShapingConfig(variant=variant, binary_edges=binary_edges))[1]
+    assert np.abs(np.asarray(default.pi) - np.asarray(result.pi)).sum() > 1e-3
+    # φ_GCN ignores the PageRank options: M_u of the same adjacency.
+    gcn = dcnjax.ShapingConfig(operator="gcn", pagerank=options, binary_edges=binary_edges)
+    np.testing.assert_allclose(dcnjax.graph_operator(g, gcn)[0], dcnjax.gcn_operator(A), atol=1e-7)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dcnjax import trainer
+from dcnjax import rollout, trainer
 from dcnjax.config import preset, replace
 from dcnjax.rollout import RunningReturns
 
@@ -106,6 +106,22 @@ def test_progress_callback_streams_every_iteration(fast_config):
     train = jax.jit(trainer.make_train(fast_config, progress=lambda m: seen.append(int(m["iteration"]))))
     jax.block_until_ready(train(jax.random.PRNGKey(0)))
     assert sorted(seen) == list(range(fast_config.num_iterations))
+
+
+def test_the_rollout_is_an_argument(fast_config):
+    """``collect`` replaces dcnjax.rollout.collect: the trainer steps the env only through it,
+    with the documented arguments (traced, not compiled: eval_shape)."""
+    calls = []
+
+    def collect(env, actor, params, normalizer, env_state, running, key, unroll_length, split):
+        calls.append(unroll_length)
+        assert isinstance(running, RunningReturns) and running.true.shape == (fast_config.num_envs,)
+        return rollout.collect(env, actor, params, normalizer, env_state, running, key, unroll_length, split)
+
+    custom = jax.eval_shape(trainer.make_train(fast_config, collect=collect), jax.random.PRNGKey(0))
+    assert calls and set(calls) == {fast_config.unroll_length}
+    default = jax.eval_shape(trainer.make_train(fast_config), jax.random.PRNGKey(0))
+    assert jax.tree.structure(custom) == jax.tree.structure(default)
 
 
 #: Correlations and ratios that are NaN when one side is constant: on the 16-node graph of the

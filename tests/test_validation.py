@@ -31,8 +31,10 @@ def test_mu_outside_open_unit_interval(mu):
     "bad, message",
     [
         (dict(solver="lu"), r"solver must be one of \('power', 'solve'\)"),
-        (dict(tol=0.0), "tol must be > 0"),
-        (dict(tol=float("nan")), "tol must be > 0"),
+        (dict(tol=0.0), "tol must be a finite number > 0"),
+        (dict(tol=float("nan")), "tol must be a finite number > 0"),
+        (dict(tol=float("inf")), "tol must be a finite number > 0"),
+        (dict(tol="1e-6"), "tol must be a finite number > 0"),
         (dict(max_iters=0), "max_iters must be an integer >= 1"),
         (dict(max_iters=2.5), "max_iters must be an integer >= 1"),
         (dict(check_every=0), "check_every must be an integer >= 1"),
@@ -42,6 +44,11 @@ def test_mu_outside_open_unit_interval(mu):
 def test_bad_pagerank_options(bad, message):
     with pytest.raises(ValueError, match=message):
         dcnjax.PageRankOptions(**bad)
+
+
+def test_a_bare_mu_where_the_options_go_is_refused_clearly():
+    with pytest.raises(ValueError, match=r"options must be a PageRankOptions \(e.g. PageRankOptions\(mu=0.01\)\)"):
+        dcnjax.digraph_operator(A_OK, 0.01)
 
 
 @pytest.mark.parametrize("fn", [dcnjax.digraph_operator, dcnjax.gcn_operator])

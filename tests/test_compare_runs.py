@@ -1,0 +1,36 @@
+"""experiments/compare_runs.py: two studies' results compared, the exit status says whether
+they differ (slow: the script in a subprocess)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dcnjax import records as records_lib
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "experiments" / "compare_runs.py"
+
+
+def record(seed, final_return=1.0):
+    return {"env": "fast", "method": "dcn", "seed": seed, "final_return": final_return, "diagnostics": {},
+            "true_returns": [1.0], "delayed_returns": [1.0], "env_steps": [8], "metrics": {"wall_time_s": [seed]}}
+
+
+def compare(*args):
+    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+
+
+@pytest.mark.slow
+def test_compare_runs_exits_1_on_a_difference_and_0_without(tmp_path):
+    before, after = tmp_path / "before.jsonl", tmp_path / "after.jsonl"
+    records_lib.append_records(before, [record(0), record(1)])
+    records_lib.append_records(after, [record(1), record(0, final_return=1.0 + 1e-9)])
+    differ = compare(before, after)
+    assert differ.returncode == 1, differ.stderr[-2000:]
+    assert differ.stdout.splitlines() == ["('fast', 'dcn', 0) final_return: differs", "2 runs compared: 1 differences"]
+    close = compare(before, after, "--rtol", "1e-6")
+    assert close.returncode == 0 and close.stdout.strip() == "2 runs compared: all equal to rtol 1e-06"
+    same = compare(before, before)
+    assert same.returncode == 0 and same.stdout.strip() == "2 runs compared: all bit-identical"

@@ -1,0 +1,223 @@
+"""The config tree (dcnjax.config): validation with one-line messages, presets, ``replace``
+through the nested configs, ``with_method``, and a property test over field values."""
+
+import dataclasses
+import re
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dcnjax import config
+from dcnjax.config import PRESETS, TrainConfig, preset, replace
+from dcnjax.pagerank import PageRankOptions
+from dcnjax.shaping import ShapingConfig
+
+# ---- validation -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(total_steps=10), "less than one iteration"),
+    (dict(num_minibatches=3), "divisible by num_minibatches"),
+    (dict(num_envs=0), "num_envs must be an integer >= 1"),
+    (dict(gamma=1.5), "gamma must lie in"),
+    (dict(shaping=dict(delta=-0.1)), "delta must lie in"),
+    (dict(shaping=dict(pagerank=dict(mu=0.0))), "mu must lie in the open interval"),
+    (dict(shaping=dict(pagerank=dict(solver="lu"))), r"solver must be one of \('power', 'solve'\)"),
+    (dict(env="pong"), "unknown environment 'pong'"),
+    (dict(method="rnd"), "method must be one of"),
+    (dict(shaping="rnd"), "shaping must be a ShapingConfig or None"),
+    (dict(shaping=dict(graph_nodes=100)), "power of two"),
+    (dict(shaping=dict(graph_mode="trajectory", graph_nodes=64)), "graph_nodes >= num_envs"),
+    (dict(learning_rate=-1.0), "learning_rate must be a positive number"),
+    (dict(policy_hidden=()), "policy_hidden must be a non-empty tuple"),
+    (dict(on_nonfinite="warn"), "on_nonfinite must be one of"),
+])
+def test_config_validation(fast_config, bad, message):
+    with pytest.raises(ValueError, match=message) as info:
+        replace(fast_config, **bad)
+    assert "\n" not in str(info.value)
+
+
+def test_shaping_settings_are_validated_even_for_plain_ppo(fast_config):
+    """Plain PPO drops the shaping config, but not before it has checked its own fields: a bad
+    shaping flag is an error for every method, not silently ignored for one."""
+    with pytest.raises(ValueError, match="power of two"):
+        replace(fast_config, method="none", shaping={"graph_nodes": 100})
+    with pytest.raises(ValueError, match="mu must lie in the open interval"):
+        replace(fast_config, method="none", shaping={"pagerank": {"mu": 1.5}})
+    assert replace(fast_config, method="none", shaping={"graph_nodes": 64}).shaping is None  # the valid case
+
+
+def test_configs_are_hashable_values(fast_config):
+    """The trainer closes over its config and jit may take it as a static argument."""
+    same = replace(fast_config, shaping={"pagerank": {"mu": 0.01}})
+    assert same == fast_config and hash(same) == hash(fast_config)
+    other = replace(fast_config, shaping={"pagerank": {"mu": 0.02}})
+    assert other != fast_config
+    assert hash(fast_config.with_method("none")) == hash(fast_config.with_method("none"))
+
+
+# ---- presets ------------------------------------------------------------------------------------
+
+def test_presets():
+    for name in ("brax", "paper", "cpu"):
+        cfg = preset(name)
+        s = cfg.shaping
+        assert (s.pagerank.mu, s.eta, s.delta, cfg.clip_eps, cfg.entropy_coef, cfg.gamma) == (0.01, 10.0, 0.9, 0.1, 0.01, 0.99)
+        assert cfg.method == "dcn"
+    paper = preset("paper")
+    assert (paper.num_envs, paper.unroll_length, paper.num_minibatches, paper.learning_rate) == (8, 128, 4, 2.5e-4)
+    control = preset("control")
+    assert control.env == "corridor" and control.shaping.delta == 0.5 and not control.shaping.shaped_critic
+    assert (control.shaping.graph_nodes, control.shaping.graph_assignment) == (64, "centroids")
+    assert preset("cpu").shaping.graph_nodes == 128
+    assert set(PRESETS) == {"brax", "paper", "cpu", "control"}
+    for name in ("gpu", "seed"):  # "seed" is now "paper"
+        with pytest.raises(ValueError, match=f"unknown preset '{name}'; valid presets: brax, paper, cpu, control"):
+            preset(name)
+
+
+def test_preset_takes_replace_arguments():
+    cfg = preset("control", method="none", total_steps=16 * 32 * 10, num_envs=32)
+    assert cfg.method == "none" and cfg.shaping is None and cfg.total_steps == 16 * 32 * 10 and cfg.num_envs == 32
+    assert cfg.env == "corridor"  # the rest is the preset's
+    tuned = preset("control", shaping={"delta": 0.3, "pagerank": {"solver": "solve"}})
+    assert tuned.shaping.delta == 0.3 and tuned.shaping.pagerank.solver == "solve"
+    assert tuned.shaping.graph_assignment == "centroids" and tuned.shaping.pagerank.mu == 0.01
+    assert PRESETS["control"].shaping.delta == 0.5  # the preset itself is unchanged
+    with pytest.raises(ValueError, match="delta must lie in"):
+        preset("control", shaping={"delta": 2.0})
+
+
+# ---- replace and with_method ------------------------------------------------------------------
+
+def test_replace_changes_the_named_fields_through_the_tree_and_keeps_the_rest():
+    base = PRESETS["cpu"]
+    cfg = replace(base, total_steps=2 * base.total_steps, shaping={"delta": 0.5, "pagerank": {"mu": 0.05}})
+    assert cfg.total_steps == 2 * base.total_steps and cfg.shaping.delta == 0.5 and cfg.shaping.pagerank.mu == 0.05
+    assert cfg.shaping == dataclasses.replace(
+        base.shaping, delta=0.5, pagerank=dataclasses.replace(base.shaping.pagerank, mu=0.05))
+    assert cfg.shaping.graph_nodes == 128 and cfg.num_envs == base.num_envs  # untouched fields kept
+    assert replace(base) == base
+    # Whole nested configs (or None) are taken as they are.
+    options = PageRankOptions(mu=0.2, solver="solve")
+    assert replace(base, shaping={"pagerank": options}).shaping.pagerank is options
+    shaping = ShapingConfig(operator="gcn", hidden=8)
+    assert replace(base, shaping=shaping).shaping is shaping
+    assert replace(base, shaping=None).method == "none"
+    # A shaping dict on plain PPO starts from the default shaping settings.
+    plain = base.with_method("none")
+    assert replace(plain, shaping={"delta": 0.5}).shaping == ShapingConfig(delta=0.5)
+    # Unknown fields are refused at any depth.
+    for bad in (dict(momentum=0.9), dict(shaping={"momentum": 0.9}), dict(shaping={"pagerank": {"momentum": 0.9}})):
+        with pytest.raises(TypeError, match="momentum"):
+            replace(base, **bad)
+
+
+def test_replace_sets_the_method_after_the_other_changes():
+    base = PRESETS["cpu"]
+    gcn = replace(base, method="gcn", shaping={"delta": 0.5})
+    assert gcn.method == "gcn" and gcn.shaping.operator == "gcn" and gcn.shaping.delta == 0.5
+    plain = replace(base, method="none", total_steps=base.total_steps // 2)
+    assert plain.method == "none" and plain.shaping is None and plain.total_steps == base.total_steps // 2
+
+
+def test_replace_leaves_its_arguments_unchanged():
+    changes = {"delta": 0.5, "pagerank": {"mu": 0.05}}
+    replace(PRESETS["cpu"], shaping=changes)
+    assert changes == {"delta": 0.5, "pagerank": {"mu": 0.05}}
+
+
+def test_with_method_and_method():
+    cfg = replace(PRESETS["cpu"], shaping={"delta": 0.5, "graph_nodes": 64})
+    assert cfg.method == "dcn"
+    gcn = cfg.with_method("gcn")
+    assert gcn.method == "gcn" and gcn.shaping == dataclasses.replace(cfg.shaping, operator="gcn")
+    plain = cfg.with_method("none")
+    assert plain.method == "none" and plain.shaping is None
+    assert dataclasses.replace(plain, shaping=cfg.shaping) == cfg  # nothing else changed
+    # From plain PPO, a shaping method starts from the default shaping settings.
+    assert plain.with_method("dcn").shaping == ShapingConfig()
+    assert plain.with_method("gcn").shaping == ShapingConfig(operator="gcn")
+    assert gcn.with_method("dcn") == cfg
+    with pytest.raises(ValueError, match="method must be one of"):
+        cfg.with_method("ppo")
+    assert config.METHODS == ("none", "gcn", "dcn")
+
+
+def test_batch_properties(fast_config):
+    assert fast_config.batch_size == 8 * 16 and fast_config.num_iterations == 6 and fast_config.warmup_batches == 1
+    assert replace(fast_config, normalize_observations=False).warmup_batches == 0
+
+
+# ---- a property over field values --------------------------------------------------------------
+
+#: (low, high, low closed, high closed) of the fields the property test draws or checks.
+LIMITS = {"mu": (0, 1, False, False), "delta": (0, 1, True, True), "gamma": (0, 1, False, True),
+          "gae_lambda": (0, 1, True, True), "graph_decay": (0, 1, False, True)}
+
+
+def in_limits(name, v):
+    lo, hi, lo_closed, hi_closed = LIMITS[name]
+    return (v >= lo if lo_closed else v > lo) and (v <= hi if hi_closed else v < hi)
+
+
+def mostly_valid(valid, anything):
+    """A field's values: seven times in eight from its valid range, else from a wider one.
+    (Uniform draws over the wide ranges almost never give a config valid in every field, and
+    the invariants below would go unchecked.)"""
+    return st.integers(0, 7).flatmap(lambda i: anything if i == 0 else valid)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    num_envs=mostly_valid(st.integers(1, 64), st.integers(-2, 64)),
+    unroll_length=mostly_valid(st.integers(1, 40), st.integers(-1, 40)),
+    num_minibatches=mostly_valid(st.sampled_from([1, 2, 4]), st.integers(0, 16)),
+    total_steps=mostly_valid(st.integers(6000, 200_000), st.integers(-10, 5000)),
+    graph_nodes=mostly_valid(st.sampled_from([1, 2, 4, 8, 16, 32, 64]), st.integers(0, 70)),
+    mu=mostly_valid(st.floats(0.001, 0.999), st.floats(-0.5, 1.5)),
+    delta=mostly_valid(st.floats(0.0, 1.0), st.floats(-0.5, 1.5)),
+    gamma=mostly_valid(st.floats(0.5, 1.0), st.floats(-0.5, 1.5) | st.just(float("nan"))),
+    learning_rate=mostly_valid(st.floats(1e-5, 1e-2), st.floats(-1e-3, 1e-2) | st.sampled_from([float("inf"), 0.0])),
+    method=mostly_valid(st.sampled_from(["none", "gcn", "dcn"]), st.just("dqn")),
+    on_nonfinite=mostly_valid(st.sampled_from(["skip", "stop"]), st.just("warn")),
+    graph_mode=st.sampled_from(["abstract", "trajectory"]),
+)
+def test_config_validation_property(**fields):
+    """Any field values either build a config that satisfies every invariant the trainer
+    relies on, or raise a one-line ValueError that names an offending field."""
+    top = {k: fields[k] for k in ("num_envs", "unroll_length", "num_minibatches", "total_steps", "gamma",
+                                  "learning_rate", "on_nonfinite")}
+    shaping = dict(graph_nodes=fields["graph_nodes"], delta=fields["delta"], graph_mode=fields["graph_mode"],
+                   pagerank=dict(mu=fields["mu"]))
+    try:
+        cfg = replace(TrainConfig(env="fast"), method=fields["method"], shaping=shaping, **top)
+    except ValueError as e:
+        message = str(e)
+        assert "\n" not in message
+        assert any(re.search(rf"\b{name}\b", message) for name in fields), message  # a word, not 'mu' in 'must'
+        return
+    assert cfg.num_envs >= 1 and cfg.unroll_length >= 1 and cfg.num_minibatches >= 1
+    assert cfg.batch_size % cfg.num_minibatches == 0 and cfg.num_iterations > cfg.warmup_batches
+    assert cfg.learning_rate > 0 and np.isfinite(cfg.learning_rate)
+    assert cfg.method == fields["method"] and cfg.on_nonfinite in ("skip", "stop")
+    for name in ("gamma", "gae_lambda"):
+        assert in_limits(name, getattr(cfg, name)), (name, getattr(cfg, name))
+    # The shaping fields were accepted (checked even where plain PPO then drops them).
+    for name in ("mu", "delta"):
+        assert in_limits(name, fields[name]), (name, fields[name])
+    assert fields["graph_nodes"] >= 1
+    if fields["graph_mode"] == "abstract":
+        assert fields["graph_nodes"] & (fields["graph_nodes"] - 1) == 0  # simhash: a power of two
+    if cfg.method == "none":
+        assert cfg.shaping is None
+    else:
+        s = cfg.shaping
+        assert s.operator == cfg.method and in_limits("graph_decay", s.graph_decay)
+        assert (s.graph_nodes, s.delta, s.graph_mode, s.pagerank.mu) == (
+            fields["graph_nodes"], fields["delta"], fields["graph_mode"], fields["mu"])
+        if s.graph_mode == "trajectory":
+            assert s.graph_nodes >= cfg.batch_size

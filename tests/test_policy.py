@@ -1,0 +1,137 @@
+"""The MLP actor-critic (dcnjax.policy.mlp_actor_critic) against a numpy forward pass: shapes,
+the tanh-normal log-probability, the two critics and the observation normaliser."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.training.acme import running_statistics, specs
+
+from dcnjax.policy import NETWORKS, Action, mlp_actor_critic
+
+OBS, ACT, BATCH = 3, 2, 5
+
+
+def build(normalize_observations=True):
+    actor = mlp_actor_critic(OBS, ACT, policy_hidden=(8, 8), value_hidden=(6,),
+                             normalize_observations=normalize_observations)
+    params = actor.init(*jax.random.split(jax.random.key(0), 3))
+    return actor, params
+
+
+def normalizer(seed=None):
+    """Brax's running statistics: of no data (identity), or of a shifted, scaled sample."""
+    state = running_statistics.init_state(specs.Array((OBS,), jnp.float32))
+    if seed is None:
+        return state
+    data = np.random.default_rng(seed).normal(3.0, 2.0, size=(64, OBS)).astype(np.float32)
+    return running_statistics.update(state, jnp.asarray(data))
+
+
+def observations(seed=1):
+    return jnp.asarray(np.random.default_rng(seed).normal(size=(BATCH, OBS)), jnp.float32)
+
+
+def numpy_mlp(net, x):
+    """Brax's MLP: swish hidden layers, a linear last layer."""
+    layers = net["params"]
+    x = np.asarray(x, np.float64)
+    for i in range(len(layers)):
+        layer = layers[f"hidden_{i}"]
+        x = x @ np.asarray(layer["kernel"], np.float64) + np.asarray(layer["bias"], np.float64)
+        if i < len(layers) - 1:
+            x = x / (1.0 + np.exp(-x))  # swish
+    return x
+
+
+def numpy_inputs(obs, stats):
+    return (np.asarray(obs, np.float64) - np.asarray(stats.mean)) / np.asarray(stats.std)
+
+
+def numpy_log_prob(params, obs, stats, raw):
+    """log density of the pre-tanh action under N(loc, softplus(s) + 0.001), minus tanh's
+    log-Jacobian: the density of the squashed action a = tanh(raw)."""
+    out = numpy_mlp(params["policy"], numpy_inputs(obs, stats))
+    loc, s = out[:, :ACT], out[:, ACT:]
+    scale = np.log1p(np.exp(s)) + 0.001
+    raw = np.asarray(raw, np.float64)
+    gauss = -0.5 * ((raw - loc) / scale) ** 2 - 0.5 * np.log(2 * np.pi) - np.log(scale)
+    return (gauss - np.log(1.0 - np.tanh(raw) ** 2)).sum(-1), scale
+
+
+def test_shapes_and_parameter_structure():
+    actor, params = build()
+    assert set(params) == set(NETWORKS) == {"policy", "value", "shaped_value"}
+    stats, obs = normalizer(), observations()
+    act = actor.act(params, stats, obs, jax.random.key(1))
+    assert isinstance(act, Action)
+    assert act.action.shape == act.raw_action.shape == (BATCH, ACT) and act.log_prob.shape == (BATCH,)
+    log_prob, entropy = actor.evaluate(params, stats, obs, act.raw_action, jax.random.key(2))
+    assert log_prob.shape == entropy.shape == (BATCH,)
+    for shaped in (False, True):
+        v, v_shaped = actor.values(params, stats, obs, shaped)
+        assert v.shape == v_shaped.shape == (BATCH,)
+    # The two critics are separate networks of the same architecture.
+    assert jax.tree.structure(params["value"]) == jax.tree.structure(params["shaped_value"])
+    assert not np.allclose(params["value"]["params"]["hidden_0"]["kernel"],
+                           params["shaped_value"]["params"]["hidden_0"]["kernel"])
+
+
+@pytest.mark.parametrize("stats_seed", [None, 3])
+def test_act_log_prob_is_evaluates_and_the_tanh_normal_density(stats_seed):
+    actor, params = build()
+    stats, obs = normalizer(stats_seed), observations()
+    act = jax.jit(actor.act)(params, stats, obs, jax.random.key(4))
+    log_prob, entropy = jax.jit(actor.evaluate)(params, stats, obs, act.raw_action, jax.random.key(5))
+    np.testing.assert_allclose(act.log_prob, log_prob, rtol=1e-5, atol=1e-5)
+    expected, scale = numpy_log_prob(params, obs, stats, act.raw_action)
+    np.testing.assert_allclose(log_prob, expected, rtol=1e-4, atol=1e-4)
+    # The env gets the squashed action; the log-probability is of the raw one.
+    np.testing.assert_allclose(act.action, np.tanh(np.asarray(act.raw_action)), atol=1e-6)
+    assert np.all(np.abs(np.asarray(act.action)) < 1)
+    # Negative control: another raw action has another log-probability.
+    other, _ = actor.evaluate(params, stats, obs, act.raw_action + 0.5, jax.random.key(5))
+    assert np.all(np.abs(np.asarray(other) - np.asarray(log_prob)) > 1e-3)
+    # Sampling: the same key gives the same action (eager or jitted), another key another.
+    np.testing.assert_allclose(actor.act(params, stats, obs, jax.random.key(4)).raw_action, act.raw_action, atol=1e-6)
+    assert not np.allclose(actor.act(params, stats, obs, jax.random.key(6)).raw_action, act.raw_action)
+    # The entropy is a one-sample estimate: the Gaussian's entropy plus tanh's log-Jacobian
+    # (negative) at a sample, so below the Gaussian's, and it depends on the key.
+    gaussian = (0.5 + 0.5 * np.log(2 * np.pi) + np.log(scale)).sum(-1)
+    assert np.all(np.asarray(entropy) < gaussian + 1e-5)
+    _, entropy2 = actor.evaluate(params, stats, obs, act.raw_action, jax.random.key(7))
+    assert not np.allclose(entropy, entropy2)
+
+
+def test_values_return_one_critic_twice_unless_shaped():
+    actor, params = build()
+    stats, obs = normalizer(3), observations()
+    v, again = actor.values(params, stats, obs, False)
+    np.testing.assert_array_equal(v, again)
+    inputs = numpy_inputs(obs, stats)
+    np.testing.assert_allclose(v, numpy_mlp(params["value"], inputs)[:, 0], rtol=1e-4, atol=1e-5)
+    v2, v_shaped = actor.values(params, stats, obs, True)
+    np.testing.assert_array_equal(v2, v)  # the first critic is the same either way
+    np.testing.assert_allclose(v_shaped, numpy_mlp(params["shaped_value"], inputs)[:, 0], rtol=1e-4, atol=1e-5)
+    assert np.abs(np.asarray(v_shaped) - np.asarray(v)).max() > 1e-3  # a different critic
+    # Training the shaped critic leaves V alone.
+    moved = {**params, "shaped_value": jax.tree.map(lambda x: x + 0.1, params["shaped_value"])}
+    np.testing.assert_array_equal(actor.values(moved, stats, obs, True)[0], v)
+    assert not np.allclose(actor.values(moved, stats, obs, True)[1], v_shaped)
+
+
+def test_observation_normaliser_is_read_only_when_asked():
+    obs = observations()
+    fresh, fitted = normalizer(), normalizer(3)
+    actor, params = build(normalize_observations=True)
+    raw = jnp.zeros((BATCH, ACT))
+    assert not np.allclose(actor.values(params, fresh, obs, False)[0], actor.values(params, fitted, obs, False)[0])
+    assert not np.allclose(actor.evaluate(params, fresh, obs, raw, jax.random.key(0))[0],
+                           actor.evaluate(params, fitted, obs, raw, jax.random.key(0))[0])
+    actor, params = build(normalize_observations=False)
+    np.testing.assert_array_equal(actor.values(params, fresh, obs, True)[1], actor.values(params, fitted, obs, True)[1])
+    np.testing.assert_array_equal(actor.evaluate(params, fresh, obs, raw, jax.random.key(0))[0],
+                                  actor.evaluate(params, fitted, obs, raw, jax.random.key(0))[0])
+    # Unnormalised, the networks read the observations as they are.
+    expected, _ = numpy_log_prob(params, obs, fresh, raw)
+    np.testing.assert_allclose(actor.evaluate(params, fitted, obs, raw, jax.random.key(0))[0], expected, rtol=1e-4, atol=1e-4)

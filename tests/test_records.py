@@ -1,0 +1,85 @@
+"""The JSON-lines record (dcnjax.records): atomic writes and appends, read back as written."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dcnjax import records as records_lib
+
+
+def test_appends_are_atomic(tmp_path, monkeypatch):
+    path = tmp_path / "results.jsonl"
+    records_lib.append_records(path, [{"a": 1}])
+    records_lib.append_records(path, [{"a": 2}, {"a": np.float32(3.5)}])
+    assert records_lib.read_records(path) == [{"a": 1}, {"a": 2}, {"a": 3.5}]
+    before = path.read_bytes()
+
+    def crash(*args):
+        raise OSError("disk vanished")
+
+    monkeypatch.setattr(os, "replace", crash)
+    with pytest.raises(OSError):
+        records_lib.append_records(path, [{"a": 4}])
+    assert path.read_bytes() == before  # untouched, not truncated
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.jsonl"]  # no temporary left
+
+
+def test_records_hold_arrays_and_paths_and_refuse_anything_else(tmp_path):
+    path = tmp_path / "results.jsonl"
+    records_lib.append_records(path, [{"curve": np.arange(3), "x": np.float64(0.5), "out": Path("runs/a")}])
+    assert records_lib.read_records(path) == [{"curve": [0, 1, 2], "x": 0.5, "out": "runs/a"}]
+    with pytest.raises(TypeError, match="not JSON serialisable"):
+        records_lib.append_records(path, [{"bad": object()}])
+    assert len(records_lib.read_records(path)) == 1
+
+
+def test_an_append_after_a_line_cut_short_starts_a_new_line(tmp_path):
+    path = tmp_path / "results.jsonl"
+    path.write_bytes(b'{"a": 1}')  # no final newline (written by hand, or by another tool)
+    records_lib.append_records(path, [{"a": 2}])
+    assert records_lib.read_records(path) == [{"a": 1}, {"a": 2}]
+    path.write_text('{"a": 1}\n\n{"a": 2}\n')  # blank lines are skipped
+    assert records_lib.read_records(path) == [{"a": 1}, {"a": 2}]
+
+
+def test_write_atomic_replaces_the_whole_file(tmp_path):
+    path = tmp_path / "table.md"
+    records_lib.write_atomic(path, "a long first version\n")
+    records_lib.write_atomic(path, b"short")
+    assert path.read_bytes() == b"short"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.md"]
+
+
+def study_record(seed, method="dcn", **changes):
+    record = {"env": "fast", "method": method, "seed": seed, "final_return": 1.5, "diagnostics": {"label_entropy": 0.5},
+              "true_returns": [float("nan"), 1.0, 2.0], "delayed_returns": [float("nan"), 0.5, 1.0], "env_steps": [8, 16, 24],
+              "metrics": {"dcn_loss": [0.0, 0.7, 0.6], "wall_time_s": [0.1, 0.2, 0.3]}}
+    return {**record, **changes}
+
+
+def test_compare_pairs_runs_and_names_every_quantity_that_differs():
+    before = [study_record(0), study_record(1), study_record(2, method="none")]
+    # The same numbers, NaNs included, in another order and with other timings: no difference.
+    same = [study_record(2, method="none"), study_record(1), dict(study_record(0), metrics={
+        "dcn_loss": [0.0, 0.7, 0.6], "wall_time_s": [9.0, 9.0, 9.0]})]
+    assert records_lib.compare(before, same) == []
+    after = [
+        study_record(0, final_return=1.5 + 1e-12),  # a round-off difference
+        study_record(1, metrics={"dcn_loss": [0.0, 0.7, float("nan")], "wall_time_s": [0.1, 0.2, 0.3]}),
+        study_record(3),  # a run the other study does not have
+    ]
+    assert records_lib.compare(before, after) == [
+        "('fast', 'dcn', 3): only in after",
+        "('fast', 'none', 2): only in before",
+        "('fast', 'dcn', 0) final_return: differs",
+        "('fast', 'dcn', 1) metrics.dcn_loss: differs",
+    ]
+    # To a tolerance the round-off goes; a NaN against a number never does.
+    assert records_lib.compare(before[:2], after[:2], rtol=1e-9) == ["('fast', 'dcn', 1) metrics.dcn_loss: differs"]
+    # A quantity one side lacks, and curves of different lengths, are differences too.
+    fewer = dict(study_record(0), diagnostics={})
+    longer = study_record(0, true_returns=[float("nan"), 1.0, 2.0, 3.0])
+    assert records_lib.compare([study_record(0)], [fewer]) == ["('fast', 'dcn', 0) diagnostics.label_entropy: only in before"]
+    assert records_lib.compare([study_record(0)], [longer]) == ["('fast', 'dcn', 0) true_returns: differs"]

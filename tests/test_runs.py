@@ -1,0 +1,111 @@
+"""Runs in chunks (dcnjax.runs and the trainer's init/run parts): a run in chunks is the same
+run, a stopped run keeps its last good checkpoint, and a study SIGKILLed mid-run and resumed
+ends bit-identical to one never interrupted (slow: the script in subprocesses)."""
+
+import dataclasses
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from dcnjax import checkpoint, cli, health, runs, study, trainer
+from dcnjax import records as records_lib
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "experiments" / "mujoco_delayed.py"
+
+
+def finite(tree) -> bool:
+    return bool(health.all_finite(tree))
+
+
+def test_a_run_in_chunks_is_the_same_run(fast_config):
+    """``run`` in chunks of 4 (the last one past the budget by 2, whose iterations are no-ops)
+    computes bit for bit what ``train`` does: states and every metric."""
+    parts = trainer.make_trainer(fast_config)
+    key = jax.random.PRNGKey(11)
+    whole_state, whole = jax.jit(parts.train)(key)
+    run = jax.jit(parts.run, static_argnums=2)
+    state, chunks = jax.jit(parts.init)(key), []
+    for start in (0, 4):
+        state, metrics = run(state, start, 4)
+        chunks.append(metrics)
+    assert [float(i) for i in chunks[1]["iteration"]] == [4, 5, 6, 7]
+    assert all(float(v) == 0 for name, m in chunks[1].items() if name != "iteration" for v in m[2:])
+    for name in whole:
+        joined = np.concatenate([c[name] for c in chunks])[: parts.num_iterations]
+        np.testing.assert_array_equal(joined, whole[name], err_msg=name)
+    for a, b in zip(jax.tree.leaves(whole_state), jax.tree.leaves(state)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_checkpoint_interval_must_be_a_positive_integer(fast_config, tmp_path):
+    for every in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="checkpoint interval must be an integer >= 1"):
+            runs.ResumableRun(fast_config, [0], tmp_path / "ckpt", every)
+
+
+def test_stop_in_a_resumable_run_keeps_the_last_good_checkpoint(fast_config, fast_env, tmp_path):
+    cfg = dataclasses.replace(fast_config, on_nonfinite="stop")
+    run = runs.ResumableRun(cfg, [0, 1], tmp_path / "ckpt", every=1, env=fast_env("reward"))
+    with pytest.raises(health.NumericalError, match="non-finite reward at iteration 3"):
+        run.execute()
+    assert run.checkpointer.latest_step() == 3  # iterations 0–2 saved, the bad chunk not
+    state, history, meta = run.checkpointer.restore(run.template())
+    assert meta["step"] == 3 and history["iteration"].shape == (2, 3)
+    assert finite(state.params) and finite(state.shaping) and not np.asarray(state.halted).any()
+    run.close()
+
+
+STUDY = ["--envs", "fast", "--methods", "dcn", "--seeds", "2", "--total-steps", str(30 * 768),
+         "--episode-length", "40", "--delay", "5", "--checkpoint-every", "1", "--no-progress"]
+
+
+def cli_command(*args):
+    return [sys.executable, str(SCRIPT), *STUDY, *args]
+
+
+def steps_on_disk(folder: Path) -> list[int]:
+    return sorted(int(p.name) for p in folder.glob("*") if p.name.isdigit()) if folder.exists() else []
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_to_identical_parameters(tmp_path):
+    """A run SIGKILLed after its first checkpoint and resumed ends bit-identical to a run that
+    was never interrupted (parameters, optimiser states, graph, metrics)."""
+    ref_out, victim_out = tmp_path / "ref", tmp_path / "victim"
+    ref = subprocess.Popen(cli_command("--out", str(ref_out)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    victim = subprocess.Popen(cli_command("--out", str(victim_out)), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpts = victim_out / "checkpoints" / "fast-dcn"
+    deadline = time.time() + 600
+    while not steps_on_disk(ckpts) and victim.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    victim.kill()  # SIGKILL: no clean-up runs
+    assert victim.wait() == -9
+    killed_at = steps_on_disk(ckpts)
+    assert killed_at and max(killed_at) < 30, killed_at  # interrupted mid-run, after a checkpoint
+    assert not (victim_out / "results.jsonl").exists()
+    assert ref.wait(timeout=600) == 0, ref.stdout.read().decode()[-3000:]
+
+    resumed = subprocess.run(cli_command("--out", str(victim_out), "--resume"), cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+
+    a, b = (records_lib.read_records(out / "results.jsonl") for out in (ref_out, victim_out))
+    assert [r["seed"] for r in a] == [r["seed"] for r in b] == [100, 101]
+    for x, y in zip(a, b):
+        assert x["final_return"] == y["final_return"] and x["true_returns"] == y["true_returns"]
+        assert {k: v for k, v in x["metrics"].items() if k != "wall_time_s"} == \
+               {k: v for k, v in y["metrics"].items() if k != "wall_time_s"}
+    assert b[0]["timing"]["resumed_at_iteration"] == max(killed_at)
+
+    cfg = cli.parse(study.StudyArgs, STUDY).run_config("fast", "dcn")  # the scripts' config, from its flags
+    template = runs.ResumableRun(cfg, [100, 101], tmp_path / "unused", every=1).template()
+    (sa, _, ma), (sb, _, mb) = (checkpoint.Checkpointer(out / "checkpoints" / "fast-dcn").restore(template)
+                                for out in (ref_out, victim_out))
+    assert ma["step"] == mb["step"] == 30
+    for x, y in zip(jax.tree.leaves(sa), jax.tree.leaves(sb)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -1,0 +1,253 @@
+"""The delayed-reward study (dcnjax.study, run by experiments/mujoco_delayed.py): its flags,
+its refusals before anything compiles, the output folder and --resume checks, its records;
+and the script end to end at a reduced budget (slow)."""
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dcnjax import cli, diagnostics, study, trainer
+from dcnjax.config import PRESETS, preset, replace
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "experiments" / "mujoco_delayed.py"
+
+
+def flat(text: str) -> str:
+    """tyro's boxed message as one line: the box drawing gone, whitespace collapsed."""
+    return " ".join(re.sub(r"[│╭╮╰╯─]", " ", text).split())
+
+
+# ---- the study's flags --------------------------------------------------------------------------
+
+def test_run_config_and_identity():
+    args = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--shaping.delta", "0.5", "--delay", "5",
+                                       "--out", "/tmp/somewhere", "--no-progress", "--compile-workers", "2"])
+    for method in ("none", "gcn", "dcn"):
+        cfg = args.run_config("hopper", method)
+        assert cfg.env == "hopper" and cfg.method == method and cfg.delay == 5
+        assert cfg == replace(PRESETS["cpu"], env="hopper", delay=5, shaping={"delta": 0.5}, method=method)
+    identity = args.identity()
+    # What a resume must repeat: the study's flags and the whole config, nested, as JSON.
+    assert set(identity) == {"envs", "methods", "seeds", "seed_start", "preset", "checkpoint_every", "config"}
+    assert identity["envs"] == ["fast", "hopper"] and identity["config"]["delay"] == 5
+    assert identity["config"]["shaping"]["delta"] == 0.5 and identity["config"]["shaping"]["pagerank"]["mu"] == 0.01
+    assert json.loads(json.dumps(identity)) == identity
+    # Where the output goes and how it is shown is not part of it.
+    same = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--shaping.delta", "0.5", "--delay", "5"])
+    assert same.identity() == identity and same != args
+
+
+def test_run_records_hold_the_nested_config_and_each_seeds_curves(fast_config):
+    n = fast_config.num_iterations
+    metrics = {name: np.zeros((2, n)) for name in trainer.METRIC_NAMES}
+    metrics["true_return"] = np.array([np.arange(n), 10 + np.arange(n)], float)
+    metrics["true_return_sum"], metrics["episodes"] = 2.0 * metrics["true_return"], np.full((2, n), 2.0)
+    metrics["env_steps"] = np.broadcast_to(fast_config.batch_size * np.arange(1, n + 1), (2, n))
+    timing, info = {"run_s": 1.0}, {"device": "cpu:", "command": "python x.py"}
+    for cfg in (fast_config, fast_config.with_method("none")):
+        records = study.run_records(cfg, [100, 101], metrics, timing, info)
+        assert [(r["env"], r["method"], r["seed"], r["budget"]) for r in records] == [
+            ("fast", cfg.method, 100, cfg.total_steps), ("fast", cfg.method, 101, cfg.total_steps)]
+        assert [r["final_return"] for r in records] == [n - 1, 10 + n - 1]  # the last iteration's episodes
+        assert list(records[1]["true_returns"]) == list(10 + np.arange(n))
+        assert set(records[0]["diagnostics"]) == set(diagnostics.NAMES)
+        assert "true_return" not in records[0]["metrics"] and "dcn_loss" in records[0]["metrics"]
+        assert records[0]["timing"] == timing and records[0]["device"] == "cpu:"
+        shaping = records[0]["config"]["shaping"]
+        if cfg.method == "none":
+            assert shaping is None
+        else:
+            assert shaping["operator"] == "dcn" and shaping["pagerank"]["mu"] == 0.01 and shaping["graph_nodes"] == 16
+
+
+def test_progress_tracks_the_last_finite_return_and_the_wall_time():
+    progress = study.Progress(iterations=3, seeds=2, batch_size=10, label="fast/φ_DCN", enabled=False)
+    progress.open()
+    shaping = {name: 0.5 for name in study.PROGRESS_DIAGNOSTICS}
+    for iteration, ret in ((0, np.nan), (1, 3.0), (0, np.nan), (2, 4.0)):
+        progress({"iteration": iteration, "true_return": ret, **shaping})
+    progress.close()
+    assert progress.returns == {1: 3.0, 2: 4.0} and progress.steps == 40
+    assert set(progress.wall_time) == {0, 1, 2} and progress.wall_time[2] >= progress.wall_time[0] >= 0
+    assert progress.shaping == shaping
+
+
+# ---- refused with one line, before anything compiles ---------------------------------------------
+
+@pytest.fixture
+def tripwire(monkeypatch):
+    """Compilation replaced by a tripwire: a test that reaches it has passed every check."""
+    def compile_all(*args, **kwargs):
+        raise AssertionError("compiled despite bad input")
+
+    monkeypatch.setattr(study.compilation, "compile_all", compile_all)
+
+
+def run_study(argv):
+    return study.main(cli.parse(study.StudyArgs, [str(a) for a in argv]))
+
+
+def refused(argv, capsys) -> str:
+    """The one-line message a study refuses ``argv`` with (exit status 1)."""
+    with pytest.raises(SystemExit) as info:
+        run_study(argv)
+    message = info.value.code
+    assert isinstance(message, str) and message.startswith("error: ") and "\n" not in message, (message, capsys.readouterr().err)
+    return message
+
+
+OURS, TYRO = "ours", "tyro"
+
+
+@pytest.mark.parametrize("argv, words, kind", [
+    (["--envs", "pong"], "unknown environment 'pong'", OURS),
+    (["--methods", "ddpg"], "--methods", TYRO),  # not one of its choices
+    (["--total-steps", "0"], "total_steps must be", OURS),
+    (["--num-envs", "-4"], "num_envs must be", OURS),
+    (["--seeds", "0"], "--seeds must be >= 1", OURS),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1", OURS),
+    (["--compile-workers", "0"], "--compile-workers must be >= 1", OURS),
+    (["--preset", "gpu"], "unknown preset 'gpu'", OURS),
+    (["--seed-start", "-1"], "--seed-start must be >= 0", OURS),
+    (["--envs"], "--envs needs at least one value", OURS),
+    (["--methods", "dcn", "dcn"], "--methods lists a value twice", OURS),
+    (["--delay", "0"], "delay must be an integer >= 1", OURS),
+    (["--episode-length", "0"], "episode_length must be an integer >= 1", OURS),
+    (["--num-minibatches", "7"], "must be divisible by num_minibatches = 7", OURS),
+    (["--total-steps", "5"], "total_steps=5 is less than one iteration's batch", OURS),
+    (["--gamma", "0"], "gamma must lie in (0, 1]", OURS),
+    (["--shaping.pagerank.mu", "1.5"], "mu must lie in the open interval (0, 1)", OURS),
+    (["--shaping.delta", "-0.1"], "delta must lie in [0, 1]", OURS),
+    (["--methods", "none", "--shaping.graph-nodes", "100"], "power of two", OURS),  # checked for PPO too
+    (["--gamma", "high"], "--gamma", TYRO),  # not a float
+    (["--momentum", "0.9"], "--momentum", TYRO),  # not a flag
+    (["--shaping.pagerank.solver", "lu"], "--shaping.pagerank.solver", TYRO),  # not one of its choices
+])
+def test_bad_flags_are_refused_before_compiling(tripwire, tmp_path, capsys, argv, words, kind):
+    """Ours (the nested configs' refusals included): one line, exit status 1. tyro's parse
+    errors: its message, status 2."""
+    with pytest.raises(SystemExit) as info:
+        run_study([*argv, "--out", tmp_path / "out"])
+    code = info.value.code
+    if kind == OURS:
+        assert isinstance(code, str) and code.startswith("error: ") and "\n" not in code, code
+        assert words in code
+    else:
+        assert code == 2
+        assert words in flat(capsys.readouterr().err)
+    assert not (tmp_path / "out").exists()
+
+
+def test_unwritable_output_folder_is_refused(tripwire, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert "cannot write to --out" in refused(["--out", blocker / "study"], capsys)
+
+
+def test_resume_checks_the_folder_and_the_flags(tripwire, tmp_path, capsys):
+    out = tmp_path / "study"
+    flags = ["--out", out, "--envs", "fast"]
+    assert "holds no study" in refused([*flags, "--resume"], capsys)
+    with pytest.raises(AssertionError, match="compiled despite"):  # valid: writes study.json, then the tripwire
+        run_study([*flags, "--delay", "20"])
+    saved = json.loads((out / "study.json").read_text())
+    assert saved["flags"]["config"]["delay"] == 20 and saved["seeds"] == [100, 101, 102, 103]
+    assert "different flags (config.delay)" in refused([*flags, "--delay", "10", "--resume"], capsys)
+    assert "different flags (config.shaping.pagerank.mu)" in refused(
+        [*flags, "--shaping.pagerank.mu", "0.05", "--resume"], capsys)
+    assert "different flags (seeds)" in refused([*flags, "--seeds", "2", "--resume"], capsys)
+    assert "already holds a study" in refused(flags, capsys)
+    with pytest.raises(AssertionError, match="compiled despite"):  # the same flags resume (and would compile)
+        run_study([*flags, "--delay", "20", "--resume", "--no-progress"])
+
+
+def test_a_refused_resume_names_the_config_flag_that_differs(tripwire, tmp_path, capsys):
+    out = tmp_path / "study"
+    with pytest.raises(AssertionError, match="compiled despite"):
+        run_study(["--out", out, "--envs", "fast"])
+    message = refused(["--out", out, "--envs", "fast", "--delay", "10", "--resume"], capsys)
+    assert "different flags (config.delay)" in message, message
+
+
+# ---- the script end to end ---------------------------------------------------------------------
+
+BATCHES = 8
+BUDGET = BATCHES * preset("cpu").batch_size  # the default preset's batch, eight times
+
+
+def run_cli(*args, timeout=900):
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+@pytest.mark.slow
+def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path):
+    out = tmp_path / "study"
+    proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    head = shutil.which("git") and subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True).stdout.strip()
+    assert sorted((r["env"], r["method"], r["seed"]) for r in records) == sorted(
+        ("hopper", m, s) for m in ("none", "gcn", "dcn") for s in (100, 101)
+    )
+    for r in records:
+        assert r["budget"] == BUDGET and r["env_steps"][-1] == BUDGET
+        assert len(r["true_returns"]) == len(r["env_steps"]) == BATCHES  # the first a warm-up
+        assert r["final_return"] == pytest.approx(r["final_return"])  # finite
+        if r["method"] == "none":
+            assert r["config"]["shaping"] is None
+        else:
+            assert r["config"]["shaping"]["operator"] == r["method"]
+        assert r["config"]["delay"] == 20 and r["config"]["total_steps"] == BUDGET
+        assert r["timing"]["compile_s"] > 0 and r["timing"]["steps_per_s"] > 0
+        assert r["versions"]["jax"] and r["device"].startswith("cpu")
+        assert not head or r["commit"].split("+")[0] == head  # the source that produced the record
+        assert 0 < r["timing"]["program_bytes"] < 2**30
+        assert "mujoco_delayed.py" in r["command"]
+    table = (out / "table.md").read_text()
+    for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", f"{BUDGET:,}"):
+        assert word in table
+    assert table.count("[") >= 6  # a CI for each cell
+    # The shaping diagnostics: in every record, and a table of them (shaping methods only).
+    for r in records:
+        assert set(r["diagnostics"]) == set(diagnostics.NAMES)
+        assert set(diagnostics.NAMES) <= set(r["metrics"])
+    diagnostic_rows = [line for line in table.splitlines() if line.startswith("| hopper | φ_")]
+    assert len(diagnostic_rows) == 2 and "| hopper | PPO |" not in table
+    assert "shaping_to_reward_std" in table and "potential_return_spearman" in table
+    printed = [line for line in proc.stdout.splitlines() if line.startswith("| hopper |")]
+    assert len(printed) == 3 and sum(line.startswith("| hopper | φ_") for line in printed) == 2  # both tables
+    assert (out / "diagnostics.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    png = (out / "curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+    # Rerunning into the same folder is refused, and nothing is overwritten.
+    before = (out / "results.jsonl").read_bytes()
+    again = run_cli("--total-steps", str(BUDGET), "--seeds", "1", "--out", str(out))
+    assert again.returncode == 1 and "already holds a study" in again.stderr
+    assert (out / "results.jsonl").read_bytes() == before
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("args, message, status", [
+    (["--envs", "pong"], "unknown environment 'pong'", 1),
+    (["--total-steps", "10"], "less than one iteration", 1),
+    (["--seeds", "0"], "--seeds must be >= 1", 1),
+    (["--preset", "gpu"], "unknown preset", 1),
+    (["--gamma", "high"], "--gamma", 2),  # tyro's own parse error
+])
+def test_bad_flags_fail_fast_with_one_line(tmp_path, args, message, status):
+    proc = run_cli(*args, "--out", str(tmp_path / "x"), timeout=120)
+    assert proc.returncode == status, proc.stderr[-2000:]
+    if status == 1:  # ours: the last line, whole
+        assert proc.stderr.strip().splitlines()[-1].startswith("error: ") and message in proc.stderr.strip().splitlines()[-1]
+    else:
+        assert message in flat(proc.stderr)
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,56 @@
+"""Tables of a study's records (dcnjax.tables): the final return's window, Table 3's layout and
+the diagnostics table."""
+
+import numpy as np
+import pytest
+
+from dcnjax import diagnostics, tables
+
+
+def test_final_return_is_the_mean_over_the_episodes_of_the_last_tenth():
+    episodes = np.array([1, 0, 2, 0, 0, 0, 0, 0, 1, 3, 2, 2, 0, 0, 0, 0, 0, 0, 1, 1], float)
+    sums = episodes * np.arange(20)  # every episode ending in iteration i returned i
+    # The last 10% of 20 iterations: 18 and 19, one episode each.
+    assert tables.final_return(sums, episodes) == pytest.approx((18 + 19) / 2)
+    # None ended in the last tenth: the iterations from the last one in which any did.
+    late_none = episodes.copy()
+    late_none[-2:] = 0
+    assert tables.final_return(late_none * np.arange(20), late_none) == pytest.approx(11.0)
+    assert np.isnan(tables.final_return(np.zeros(5), np.zeros(5)))  # no episode ever ended
+    assert tables.final_return(np.array([6.0]), np.array([3.0])) == 2.0  # one iteration: itself
+
+
+def record(env, method, seed, final, diagnostic=0.5):
+    return {"env": env, "method": method, "seed": seed, "final_return": final, "env_steps": [100, 200],
+            "diagnostics": {name: diagnostic for name in diagnostics.NAMES}}
+
+
+def test_results_table_has_a_row_per_env_and_mean_and_iqm_per_method():
+    records = [record("hopper", m, s, 10.0 * i + s) for i, m in enumerate(("none", "dcn")) for s in range(3)]
+    records.append(record("ant", "dcn", 0, float("nan")))  # a seed with no finished episode
+    table = tables.results_table(records)
+    lines = table.splitlines()
+    assert lines[0] == "| env | PPO mean | PPO IQM | φ_DCN mean | φ_DCN IQM | seeds | steps |"
+    assert lines[2].startswith("| hopper | 1.0 [") and "| 11.0 [" in lines[2] and lines[2].endswith("| 3 | 200 |")
+    assert lines[3] == "| ant | – | – | – | – | 0 | 200 |"  # no PPO run; the φ_DCN seed has no return, counted as 0 seeds
+    assert "φ_GCN" not in table  # methods without records get no columns
+
+
+def test_diagnostics_table_leaves_out_plain_ppo():
+    records = [record("hopper", "none", 0, 1.0), record("hopper", "dcn", 0, 2.0, 0.25), record("hopper", "dcn", 1, 4.0, 0.75)]
+    table = tables.diagnostics_table(records, with_return=True)
+    header, _, *rows = table.splitlines()
+    assert header == "| env | method | " + " | ".join(diagnostics.NAMES) + " | final true return |"
+    assert rows == ["| hopper | φ_DCN | " + " | ".join(["0.500 [0.250, 0.750]"] * len(diagnostics.NAMES)) + " | 3.0 |"]
+    by_variant = tables.diagnostics_table([dict(r, variant="v") for r in records], row=("variant", "method"))
+    assert by_variant.splitlines()[2].startswith("| v | φ_DCN | 0.500")
+
+
+def test_final_diagnostics_average_the_last_tenth_and_skip_nan():
+    n = 20
+    metrics = {name: np.arange(n, dtype=float) for name in diagnostics.NAMES}
+    first = diagnostics.NAMES[0]
+    metrics[first] = np.full(n, np.nan)
+    metrics[diagnostics.NAMES[1]][-1] = np.nan
+    final = tables.final_diagnostics(metrics)
+    assert np.isnan(final[first]) and final[diagnostics.NAMES[1]] == 18.0 and final[diagnostics.NAMES[2]] == 18.5

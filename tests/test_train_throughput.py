@@ -1,0 +1,54 @@
+"""benchmarks/train_throughput.py's configs: the shared base and each --ablations string of
+config flags (no program is compiled here)."""
+
+import importlib
+import sys
+from pathlib import Path
+
+import pytest
+
+from dcnjax.config import PRESETS, replace
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def bench():
+    """The benchmark module; it imports its helpers as siblings, as when run as a script."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        yield importlib.import_module("benchmarks.train_throughput")
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+
+
+def test_the_base_config_has_the_benchmarks_env_and_budget(bench):
+    base = bench.base_config(bench.Args(env="fast", iterations=4))
+    assert base.env == "fast" and base.num_iterations == 4 and base.total_steps == 4 * base.batch_size
+    assert replace(base, env=PRESETS["cpu"].env, total_steps=PRESETS["cpu"].total_steps) == PRESETS["cpu"]  # nothing else
+    with pytest.raises(ValueError, match="--repeats must be >= 1"):
+        bench.base_config(bench.Args(repeats=0))
+
+
+def test_an_ablation_is_a_string_of_config_flags_on_the_dcn_config(bench):
+    base = bench.base_config(bench.Args(env="fast", iterations=4)).with_method("none")
+    solve = bench.ablation_config(base, "--shaping.pagerank.solver solve")
+    assert solve == replace(base, method="dcn", shaping={"pagerank": {"solver": "solve"}})
+    several = bench.ablation_config(base, "--shaping.dcn-steps 1 --shaping.shaped-critic --total-steps 999999")
+    assert several.shaping.dcn_steps == 1 and several.shaping.shaped_critic and several.method == "dcn"
+    assert several.total_steps == base.total_steps  # the budget stays the benchmark's
+    for bad in ("--shaping.pagerank.solver lu", "--momentum 0.9", "delta=1.0"):
+        with pytest.raises(ValueError, match=r"--ablations .*: not a valid list of config flags"):
+            bench.ablation_config(base, bad)
+
+
+def test_a_bad_ablation_is_refused_with_one_line_before_compiling(bench, monkeypatch):
+    def compile_all(*args, **kwargs):
+        raise AssertionError("compiled despite bad input")
+
+    monkeypatch.setattr(bench.compilation, "compile_all", compile_all)
+    with pytest.raises(SystemExit) as info:
+        bench.main(bench.Args(env="fast", ablations=("--shaping.delta 1.0", "--shaping.pagerank.mu two")))
+    message = info.value.code
+    assert isinstance(message, str) and "\n" not in message
+    assert message.startswith("error: --ablations '--shaping.pagerank.mu two': not a valid list of config flags")
