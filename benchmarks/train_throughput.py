@@ -56,10 +56,11 @@ class Args:
     devices: int = 1
     """Also run dcn data-parallel on this many devices with devices × num_envs envs (weak
     scaling), for the scaling efficiency steps/s(N devices) / (N × steps/s(1 device))."""
-    ablations: tuple[str, ...] = ()
-    """Also one-seed dcn runs with other settings, each one string of config flags, e.g.
-    "--shaping.pagerank.solver solve" or "--shaping.dcn-steps 1 --shaping.shaped-critic": what a
-    setting costs or saves, measured in the same run as the others."""
+    ablations: tyro.conf.UseAppendAction[tuple[str, ...]] = ()
+    """Also a one-seed dcn run with other settings, given as one string of config flags after
+    an '=' (repeat the flag for more runs), e.g. --ablations="--shaping.pagerank.solver solve"
+    --ablations="--shaping.dcn-steps 1 --shaping.shaped-critic": what a setting costs or saves,
+    measured in the same run as the others."""
     profile: bool = False
     """Also profile one more call of each program: device ms per iteration by stage."""
     top_ops: int = 8

@@ -1,8 +1,8 @@
 """Ahead-of-time compilation of several training programs at once.
 
-A study compiles one program per (environment, method); on a GPU each MJX program takes tens of
-seconds of single-threaded XLA work, so compiling them one after another dominates a short
-study. :func:`compile_all` lowers (traces) the programs one by one on the calling thread —
+A study compiles one program per (environment, method); each MJX program is a long stretch of
+single-threaded XLA work (figures in docs/performance.md), so compiling them one after another
+dominates a short study. :func:`compile_all` lowers (traces) the programs one by one on the calling thread —
 tracing is Python and holds the GIL — and then compiles them in a thread pool, since XLA's
 compiler releases the GIL. Nothing runs until every program is compiled, so the run timings of
 the caller are not disturbed by compilation in the background.

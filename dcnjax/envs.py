@@ -183,7 +183,7 @@ def make_env(
 
 def observation_size(env: brax_envs.Env) -> int:
     """The observation size, by abstract evaluation of ``reset`` (Brax's ``env.observation_size``
-    runs an un-jitted reset, tens of seconds for an MJX env on CPU)."""
+    runs an un-jitted reset, slow for an MJX env on CPU)."""
     return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from dcnjax import cli
 from dcnjax.config import PRESETS, replace
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,3 +53,14 @@ def test_a_bad_ablation_is_refused_with_one_line_before_compiling(bench, monkeyp
     message = info.value.code
     assert isinstance(message, str) and "\n" not in message
     assert message.startswith("error: --ablations '--shaping.pagerank.mu two': not a valid list of config flags")
+
+
+def test_ablations_come_from_the_command_line_one_string_each(bench):
+    """Each --ablations="..." is one string of config flags; the flag repeats for more runs."""
+    args = cli.parse(bench.Args, ["--ablations=--shaping.pagerank.solver solve",
+                                  "--ablations=--shaping.dcn-steps 1 --shaping.shaped-critic"])
+    assert args.ablations == ("--shaping.pagerank.solver solve", "--shaping.dcn-steps 1 --shaping.shaped-critic")
+    base = bench.base_config(args)
+    solve, short = (bench.ablation_config(base, a) for a in args.ablations)
+    assert solve.shaping.pagerank.solver == "solve" and short.shaping.dcn_steps == 1 and short.shaping.shaped_critic
+    assert base.shaping.pagerank.solver == "power" and solve.total_steps == base.total_steps
