@@ -1,0 +1,31 @@
+"""dcnjax.figures: the curves and diagnostics figures are written as PNGs from records alone."""
+
+import numpy as np
+
+from dcnjax import diagnostics, figures
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def records(envs=("hopper", "walker2d"), methods=("none", "dcn"), seeds=(0, 1), iterations=6):
+    rng = np.random.default_rng(0)
+    out = []
+    for env in envs:
+        for method in methods:
+            for seed in seeds:
+                returns = np.cumsum(rng.uniform(0, 1, iterations))
+                returns[0] = np.nan  # no episode finished in the warm-up
+                out.append({"env": env, "method": method, "seed": seed, "true_returns": returns.tolist(),
+                            "env_steps": (768.0 * np.arange(1, iterations + 1)).tolist(),
+                            "metrics": {name: rng.uniform(0, 1, iterations).tolist() for name in diagnostics.NAMES}})
+    return out
+
+
+def test_curves_and_diagnostics_are_pngs_and_differ_with_the_data(tmp_path):
+    figures.plot_curves(records(), tmp_path / "curves.png")
+    figures.plot_diagnostics(records(), tmp_path / "diagnostics.png")
+    curves, diags = (tmp_path / "curves.png").read_bytes(), (tmp_path / "diagnostics.png").read_bytes()
+    assert curves[:8] == PNG and diags[:8] == PNG and curves != diags
+    figures.plot_curves(records(envs=("hopper",)), tmp_path / "one.png")  # one panel: another figure
+    assert (tmp_path / "one.png").read_bytes() != curves
+    assert not list(tmp_path.glob(".*tmp*"))  # written atomically: no temporary file left
