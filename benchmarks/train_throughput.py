@@ -14,7 +14,7 @@ single-seed run's time times ``--seeds``). Each program is called once untimed f
 median of those (the programs' times vary by a few percent from call to call). With
 ``--profile``, one more call of each program runs under JAX's profiler and a second table
 splits its device time by stage of the iteration (:data:`dcnjax.trainer.STAGES`, see
-:mod:`profiling`, this folder's ``profiling.py``), with the operations that took most. With ``--physics``, the bare
+:mod:`device_profile`, this folder's ``device_profile.py``), with the operations that took most. With ``--physics``, the bare
 environment (the same envs stepped as often, random actions, no learning) is timed for one
 seed and vmapped seeds too: the gain from vmapping that the physics alone allows. Prints the
 tables and appends them to benchmarks/RESULTS.md.
@@ -29,9 +29,9 @@ import time
 from pathlib import Path
 from typing import Annotated
 
+import device_profile
 import jax
 import numpy as np
-import profiling
 import tyro
 from recording import record_benchmark
 
@@ -131,7 +131,7 @@ def measure(steps: int, seeds: int, program: compilation.Compiled, repeats: int)
     }
 
 
-def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_seed: dict[str, int],
+def profile_table(profiles: dict[str, device_profile.Profile], iterations: int, per_seed: dict[str, int],
                   top_run: str, top: int) -> str:
     """Device ms per iteration by stage (one column per run), then ``top_run``'s costliest ops."""
     names = list(profiles)
@@ -148,7 +148,7 @@ def profile_table(profiles: dict[str, profiling.Profile], iterations: int, per_s
     if any(p.by_scope["unnamed"] > 0.1 * p.device_s for p in profiles.values()):
         lines.append("'unnamed' is time in operations the HLO does not name, on a GPU XLA's command "
                      "buffers (CUDA graphs); profile with XLA_FLAGS=--xla_gpu_enable_command_buffer= to "
-                     "attribute them to stages (see benchmarks/profiling.py).")
+                     "attribute them to stages (see benchmarks/device_profile.py).")
     lines += ["",
               f"Costliest operations of {top_run} (ms per iteration, launches per iteration, name stack):", "",
               "| op | stage | ms/iter | launches/iter | name stack |", "|---|---|---|---|---|"]
@@ -241,7 +241,7 @@ def main(args: Args) -> None:
         profiled = [name for name in runs if name != "gcn"]
         profiles = {}
         for name in profiled:
-            _, profiles[name] = profiling.profile(programs[name].executable, program_keys(runs[name][1]), scopes=trainer.STAGES)
+            _, profiles[name] = device_profile.profile(programs[name].executable, program_keys(runs[name][1]), scopes=trainer.STAGES)
             print(f"profiled {name}: {profiles[name].device_s:.2f} s of device time in {profiles[name].wall_s:.2f} s "
                   f"({profiles[name].kernels:,} operations)", flush=True)
         record_benchmark(

@@ -29,7 +29,7 @@ streamed to the host by ``jax.debug.callback`` without leaving the compiled loop
 Every iteration checks its inputs, losses, gradients, potentials and PageRank for NaN/inf and
 discards (or stops on) a bad update (:mod:`dcnjax.health`). Each stage runs under a
 ``jax.named_scope`` (:data:`STAGES`), so a profile splits device time by stage
-(``benchmarks/profiling.py``). With a ``mesh`` (:func:`dcnjax.devices.env_mesh`) the
+(``benchmarks/device_profile.py``). With a ``mesh`` (:func:`dcnjax.devices.env_mesh`) the
 environments, rollout and PPO batch are split over devices and the rest is replicated
 (:mod:`dcnjax.devices`).
 

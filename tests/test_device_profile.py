@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks import profiling
+from benchmarks import device_profile as profiling
 from dcnjax import trainer
 
 
