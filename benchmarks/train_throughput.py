@@ -67,6 +67,10 @@ class Args:
     """With --profile: how many of the vmapped run's costliest operations to list."""
     repeats: int = 3
     """Timed calls of each program after the first; steps/s from their median."""
+    evaluation: bool = True
+    """Also a none run that evaluates the policy after every update (--eval-envs envs; the other
+    runs evaluate never): the cost of one evaluation, and its share of a run of the preset's
+    --total-steps under the default schedule."""
     physics: bool = False
     """Also time the bare environment (its step in a scan, random actions, no learning) for one
     seed's envs and for the vmapped seeds': the seed-vmapping gain the physics alone allows."""
@@ -163,7 +167,7 @@ def base_config(args: Args) -> config_lib.TrainConfig:
     """The config every run shares (the method aside); ``ValueError`` if a flag is invalid."""
     if args.repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
-    base = config_lib.replace(args.config, env=args.env)
+    base = config_lib.replace(args.config, env=args.env, eval_envs=0)  # runs without evaluation but one
     return config_lib.replace(base, total_steps=args.iterations * base.batch_size)
 
 
@@ -189,6 +193,11 @@ def main(args: Args) -> None:
     runs.update({name: (cfg, 1) for name, cfg in ablation_configs.items()})
     vmapped_name = f"dcn, {args.seeds} seeds vmapped"
     runs[vmapped_name] = (base.with_method("dcn"), args.seeds)
+    evaluated_name = f"none, evaluated after every update ({args.config.eval_envs} envs)"
+    if args.evaluation:
+        if args.config.eval_envs < 1:
+            raise cli.fail("--evaluation needs --eval-envs >= 1")
+        runs[evaluated_name] = (config_lib.replace(base, method="none", eval_envs=args.config.eval_envs, eval_every=1), 1)
     meshes = {}
     if args.devices > 1:
         parallel_name = f"dcn, {args.devices} devices × {base.num_envs} envs"
@@ -220,6 +229,17 @@ def main(args: Args) -> None:
     if ablation_configs:
         lines.append("\nablations, steps/s over none's: " + "; ".join(
             f"{name}: **{rows[name]['steps_per_s'] / rows['none']['steps_per_s']:.2f}**" for name in ablation_configs))
+    if args.evaluation:
+        evaluations = base.num_updates
+        per_eval = (rows[evaluated_name]["run_s"] - rows["none"]["run_s"]) / evaluations
+        full = config_lib.replace(args.config, env=args.env, method="none")
+        full_evals = -(-full.num_updates // full.evaluation_period)  # the default schedule's count
+        train_s = rows["none"]["run_s"] / base.num_iterations * full.num_iterations
+        lines.append(f"\nevaluation ({args.config.eval_envs} envs, one episode of up to {base.episode_length} steps, deterministic policy): "
+                     f"none's steps/s with an evaluation after every update over without: "
+                     f"**{rows[evaluated_name]['steps_per_s'] / rows['none']['steps_per_s']:.2f}**; **{per_eval:.2f} s** per evaluation; "
+                     f"a none run of --total-steps {full.total_steps:,} ({full.num_iterations} iterations) would spend "
+                     f"{full_evals} × {per_eval:.2f} s, **{full_evals * per_eval / (train_s + full_evals * per_eval):.0%}** of its time, evaluating")
     if args.physics:
         physics_gain = rows[physics_vmapped]["steps_per_s"] / rows["physics only"]["steps_per_s"]
         lines.append(f"\nthe physics alone (env steps, random actions, no learning), {args.seeds} vmapped seeds over "

@@ -17,9 +17,11 @@ import tyro
 
 from dcnjax import health, validation
 from dcnjax.envs import ENVIRONMENTS
+from dcnjax.policy import ACTIVATIONS
 from dcnjax.shaping import ShapingConfig
 
 METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
+LEARNING_RATE_SCHEDULES: tuple[str, ...] = ("constant", "linear")
 Method = Literal["none", "gcn", "dcn"]
 
 
@@ -28,9 +30,13 @@ class TrainConfig:
     """Everything one training run depends on (hashable; the trainer closes over it).
 
     Budget and batch: ``total_steps`` counts agent steps across all parallel environments;
-    each iteration collects ``num_envs × unroll_length`` of them, so a run has
-    ``total_steps // (num_envs · unroll_length)`` batches; with observation normalisation the
-    first batch is a warm-up that only primes the statistics.
+    each iteration collects ``num_envs × unroll_length × unrolls_per_batch`` of them
+    (:attr:`batch_size`), so a run has ``total_steps // batch_size`` batches; with observation
+    normalisation the first batch is a warm-up that only primes the statistics.
+
+    Evaluation: every ``eval_every`` updates and after the last one, ``eval_envs`` fresh
+    environments play one episode with the deterministic policy (:mod:`dcnjax.evaluation`);
+    the last evaluation is a run's final return.
 
     Reward: with ``normalize_rewards`` (the default, for every method) the reward PPO, the
     graph and the shaping see is the environment's (delayed) reward divided by a running std
@@ -52,13 +58,19 @@ class TrainConfig:
     num_envs: int = 2048
     """Parallel environments."""
     unroll_length: int = 20
-    """Steps per env per iteration (a batch is num_envs × unroll_length)."""
+    """Steps per env per unroll; each unroll is one GAE segment, bootstrapped at its end."""
+    unrolls_per_batch: int = 1
+    """Unrolls each env collects per iteration, one after another (Brax's batch_size ×
+    num_minibatches / num_envs); a batch is num_envs × unroll_length × unrolls_per_batch."""
     num_minibatches: int = 32
     """Minibatches per PPO epoch."""
     update_epochs: int = 4
     """PPO epochs per batch."""
     learning_rate: float = 3e-4
     """Adam step size of the policy and critics."""
+    learning_rate_schedule: Literal["constant", "linear"] = "constant"
+    """constant, or linear: decayed linearly to 0 over the run's updates (the φ_GCN reference's
+    --use-linear-lr-decay)."""
     gamma: float = 0.99
     """Discount γ (also of the shaping reward F = γΦ(s') − Φ(s))."""
     gae_lambda: float = 0.95
@@ -70,7 +82,7 @@ class TrainConfig:
     value_coef: float = 0.5
     """Weight of the value loss."""
     max_grad_norm: float = 1.0
-    """Global-norm clip of each network's gradient."""
+    """Global-norm clip of each network's gradient (inf: none, as Brax's PPO)."""
     reward_scale: float = 1.0
     """Multiplies the (normalised) reward."""
     normalize_observations: bool = True
@@ -83,6 +95,13 @@ class TrainConfig:
     """Hidden layer widths of the policy MLP."""
     value_hidden: tuple[int, ...] = (256, 256, 256)
     """Hidden layer widths of the critic MLP(s)."""
+    activation: Literal["swish", "tanh"] = "swish"
+    """Hidden activation of the policy and critic MLPs (swish: Brax's; tanh: the PPO references')."""
+    eval_every: int = 0
+    """Updates between evaluations of the deterministic policy (0: a tenth of the run's updates,
+    so at least 10 evaluations); the last update is always evaluated."""
+    eval_envs: int = 128
+    """Fresh environments each evaluation plays one full episode in (0: no evaluation)."""
     on_nonfinite: Literal["skip", "stop"] = "skip"
     """On a NaN/inf (or unconverged PageRank): skip the bad update and count it, or stop (dcnjax.health)."""
     shaping: tyro.conf.AvoidSubcommands[ShapingConfig | None] = ShapingConfig()
@@ -109,8 +128,18 @@ class TrainConfig:
 
     @property
     def batch_size(self) -> int:
-        """Agent steps per iteration, num_envs × unroll_length."""
-        return self.num_envs * self.unroll_length
+        """Agent steps per iteration, num_envs × unroll_length × unrolls_per_batch."""
+        return self.num_envs * self.unroll_length * self.unrolls_per_batch
+
+    @property
+    def num_updates(self) -> int:
+        """Iterations that update the policy (the warm-up batch excluded)."""
+        return self.num_iterations - self.warmup_batches
+
+    @property
+    def evaluation_period(self) -> int:
+        """Updates between evaluations: ``eval_every``, or a tenth of the run's updates."""
+        return self.eval_every or max(1, self.num_updates // 10)
 
     @property
     def warmup_batches(self) -> int:
@@ -135,23 +164,31 @@ def validate(c: TrainConfig) -> None:
     if not (c.shaping is None or isinstance(c.shaping, ShapingConfig)):
         raise ValueError(f"shaping must be a ShapingConfig or None (plain PPO), got {c.shaping!r}")
     validation.check_choice("on_nonfinite", c.on_nonfinite, health.POLICIES)
-    for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length",
+    validation.check_choice("learning_rate_schedule", c.learning_rate_schedule, LEARNING_RATE_SCHEDULES)
+    validation.check_choice("activation", c.activation, tuple(ACTIVATIONS))
+    for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length", "unrolls_per_batch",
                  "num_minibatches", "update_epochs"):
         validation.check_positive_int(name, getattr(c, name))
+    for name in ("eval_every", "eval_envs"):
+        value = getattr(c, name)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
     if c.num_iterations <= c.warmup_batches:
         raise ValueError(
             f"total_steps={c.total_steps} is less than one iteration's batch "
-            f"(num_envs × unroll_length = {c.batch_size}) after {c.warmup_batches} warm-up batch(es)"
+            f"(num_envs × unroll_length × unrolls_per_batch = {c.batch_size}) after {c.warmup_batches} warm-up batch(es)"
         )
     if c.batch_size % c.num_minibatches:
         raise ValueError(
-            f"num_envs × unroll_length = {c.batch_size} must be divisible by "
+            f"num_envs × unroll_length × unrolls_per_batch = {c.batch_size} must be divisible by "
             f"num_minibatches = {c.num_minibatches}"
         )
-    for name in ("learning_rate", "clip_eps", "max_grad_norm", "reward_scale"):
+    for name in ("learning_rate", "clip_eps", "reward_scale"):
         _positive(name, getattr(c, name))
-    if not (isinstance(c.reward_clip, (int, float)) and c.reward_clip > 0):  # inf: no clipping
-        raise ValueError(f"reward_clip must be a positive number (inf for none), got {c.reward_clip!r}")
+    for name in ("max_grad_norm", "reward_clip"):  # inf: no clipping
+        value = getattr(c, name)
+        if not (isinstance(value, (int, float)) and value > 0):
+            raise ValueError(f"{name} must be a positive number (inf for none), got {value!r}")
     for name in ("entropy_coef", "value_coef"):
         value = getattr(c, name)
         if not (math.isfinite(value) and value >= 0):
@@ -164,24 +201,59 @@ def validate(c: TrainConfig) -> None:
             raise ValueError(f"{name} must be a non-empty tuple of positive layer widths, got {sizes!r}")
     if c.shaping is not None and c.shaping.graph_mode == "trajectory" and c.shaping.graph_nodes < c.batch_size:
         raise ValueError(
-            f"graph_mode='trajectory' needs graph_nodes >= num_envs × unroll_length "
+            f"graph_mode='trajectory' needs graph_nodes >= the batch size (num_envs × unroll_length × unrolls_per_batch) "
             f"= {c.batch_size}, got {c.shaping.graph_nodes}"
         )
 
 
+def _brax_published(**settings) -> TrainConfig:
+    """Brax's published PPO settings for one env (Brax's training notebook), in our terms.
+
+    Brax's ``batch_size × num_minibatches`` trajectories of ``unroll_length`` steps per update
+    are ``num_envs`` envs × ``unrolls_per_batch`` consecutive unrolls here; its policy (4×32)
+    and value (5×256) networks, clip 0.3, no gradient clipping, no reward normalisation (its
+    ``reward_scaling`` multiplies the reward) and its own discount, entropy cost and epochs
+    (``num_updates_per_batch``). What our loop does differently (docs/choices.md): GAE once
+    per batch, not per minibatch with the current critic; truncated steps bootstrapped, not
+    masked out; the observation statistics updated after the update, not before.
+    """
+    return TrainConfig(
+        learning_rate=3e-4, clip_eps=0.3, max_grad_norm=float("inf"), normalize_rewards=False,
+        gae_lambda=0.95, policy_hidden=(32,) * 4, value_hidden=(256,) * 5, num_minibatches=32,
+        total_steps=50_000_000, **settings,
+    )
+
+
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one
-#: GPU. ``paper``: the seed paper's Table 1 (8 processes, 128 steps, 4 minibatches, lr 2.5e-4).
+#: GPU, the shaping study's so far. ``brax_halfcheetah``, ``brax_ant``, ``brax_humanoid``:
+#: Brax's published PPO settings for those envs (:func:`_brax_published`). ``paper``: the seed's
+#: MuJoCo setting, the φ_GCN reference's PPO command (2,048 steps per update, 10 epochs of 32
+#: minibatches, lr 3e-4 decayed linearly, entropy 0, clip 0.2, gradient norm 0.5, 64×64 tanh
+#: networks, 3M steps); its 2,048 steps come from 16 envs × 128 instead of 1 env × 2,048.
 #: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
 #: the positive control on the delayed-reward corridor (small enough for a test).
 PRESETS: dict[str, TrainConfig] = {
     "brax": TrainConfig(),
+    "brax_halfcheetah": _brax_published(
+        num_envs=2048, unroll_length=20, unrolls_per_batch=8, update_epochs=8, gamma=0.95, entropy_coef=1e-3,
+        reward_scale=1.0,
+    ),
+    "brax_ant": _brax_published(
+        num_envs=4096, unroll_length=5, unrolls_per_batch=16, update_epochs=4, gamma=0.97, entropy_coef=1e-2,
+        reward_scale=10.0,
+    ),
+    "brax_humanoid": _brax_published(
+        num_envs=2048, unroll_length=10, unrolls_per_batch=16, update_epochs=8, gamma=0.97, entropy_coef=1e-3,
+        reward_scale=0.1,
+    ),
     "paper": TrainConfig(
-        num_envs=8, unroll_length=128, num_minibatches=4, update_epochs=4, learning_rate=2.5e-4,
-        total_steps=1_000_000,
+        num_envs=16, unroll_length=128, num_minibatches=32, update_epochs=10, learning_rate=3e-4,
+        learning_rate_schedule="linear", entropy_coef=0.0, clip_eps=0.2, max_grad_norm=0.5, gamma=0.99,
+        gae_lambda=0.95, total_steps=3_000_000, policy_hidden=(64, 64), value_hidden=(64, 64), activation="tanh",
     ),
     "cpu": TrainConfig(
         num_envs=24, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
-        policy_hidden=(64, 64), value_hidden=(64, 64), shaping=ShapingConfig(graph_nodes=128),
+        policy_hidden=(64, 64), value_hidden=(64, 64), shaping=ShapingConfig(graph_nodes=128), eval_envs=16,
     ),
     # The positive control's settings (tests/test_positive_control.py,
     # experiments/positive_control.py): the corridor task, one critic, δ = 0.5, centroid nodes.
@@ -189,6 +261,7 @@ PRESETS: dict[str, TrainConfig] = {
         env="corridor", episode_length=400, delay=20, num_envs=16, unroll_length=32, num_minibatches=4,
         update_epochs=4, total_steps=16 * 32 * 80, policy_hidden=(32, 32), value_hidden=(32, 32),
         shaping=ShapingConfig(graph_nodes=64, graph_assignment="centroids", delta=0.5, shaped_critic=False),
+        eval_envs=16,
     ),
 }
 

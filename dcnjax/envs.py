@@ -170,15 +170,20 @@ def make_env(
       backend: override the Brax backend (default: :data:`ENVIRONMENTS`' entry).
       env_kwargs: passed to the Brax environment's constructor.
     """
-    if name not in ENVIRONMENTS:
-        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
     validation.check_positive_int("episode_length", episode_length)
     validation.check_positive_int("delay", delay)
+    env = brax_wrappers.EpisodeWrapper(brax_env(name, backend, **env_kwargs), episode_length, action_repeat=1)
+    return DelayedRewardWrapper(env, delay)
+
+
+def brax_env(name: str, backend: str | None = None, **env_kwargs) -> brax_envs.Env:
+    """Brax's own environment ``name`` (no time limit, no delay) on its backend of
+    :data:`ENVIRONMENTS`, with the compatibility patches it needs (:mod:`dcnjax.brax_compat`)."""
+    if name not in ENVIRONMENTS:
+        raise ValueError(f"unknown environment {name!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
     brax_compat.patch_fluid_clip()  # swimmer's fluid model, on JAX >= 0.10
     brax_compat.patch_model_validation()  # swimmer's model check, on MuJoCo >= 4.1
-    env = brax_envs.get_environment(name, backend=backend or ENVIRONMENTS[name], **env_kwargs)
-    env = brax_wrappers.EpisodeWrapper(env, episode_length, action_repeat=1)
-    return DelayedRewardWrapper(env, delay)
+    return brax_envs.get_environment(name, backend=backend or ENVIRONMENTS[name], **env_kwargs)
 
 
 def observation_size(env: brax_envs.Env) -> int:

@@ -1,5 +1,5 @@
-"""Figures of a study's records: the learning curves (Figure 4's layout) and the shaping
-diagnostics per iteration."""
+"""Figures of a study's records: the learning curves (Figure 4's layout: evaluation and
+training returns) and the shaping diagnostics per iteration."""
 
 from __future__ import annotations
 
@@ -13,9 +13,25 @@ from dcnjax.records import write_atomic
 from dcnjax.tables import METHOD_NAMES, _grouped
 
 
+def _band(ax, x, y, **style):
+    """Mean over seeds (rows of ``y``) and its 95% bootstrap band, from the first point at which
+    every seed has a value; returns the line, or None if there is no such point."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    valid = np.all(np.isfinite(y), axis=0)
+    if not valid.any():
+        return None
+    start = int(np.argmax(valid))
+    x, y = x[start:], y[:, start:]
+    est = stats.bootstrap(y, "mean", resamples=1000)
+    (line,) = ax.plot(x, est.value, marker="o" if len(x) < 20 else None, **style)
+    ax.fill_between(x, est.low, est.high, alpha=0.25 if style.get("linewidth", 1.5) > 1 else 0.08, color=line.get_color())
+    return line
+
+
 def plot_curves(records: list[dict], path: Path) -> None:
-    """Figure 4's layout: true return against env steps, one panel per environment,
-    mean over seeds and its 95% bootstrap band per method."""
+    """Figure 4's layout: the final policy's return against env steps, one panel per
+    environment, the mean over seeds and its 95% bootstrap band per method: the evaluations
+    (thick), and the training episodes' return (thin, same colour)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -31,22 +47,20 @@ def plot_curves(records: list[dict], path: Path) -> None:
             runs = groups.get((env, m))
             if not runs:
                 continue
-            x = np.asarray(runs[0]["env_steps"], np.float64)
-            y = np.array([r["true_returns"] for r in runs], np.float64)
-            valid = np.all(np.isfinite(y), axis=0)  # from the first iteration every seed finished an episode
-            if not valid.any():
-                continue
-            start = int(np.argmax(valid))
-            x, y = x[start:], y[:, start:]
-            est = stats.bootstrap(y, "mean", resamples=1000)
-            ax.plot(x, est.value, marker="o" if len(x) < 20 else None, label=f"{METHOD_NAMES[m]} (n={len(runs)})")
-            ax.fill_between(x, est.low, est.high, alpha=0.25)
+            name = f"{METHOD_NAMES[m]} (n={len(runs)})"
+            evaluated = None
+            if runs[0].get("eval_returns"):
+                evaluated = _band(ax, runs[0]["eval_env_steps"], [r["eval_returns"] for r in runs],
+                                  label=f"{name}, evaluation", linewidth=2.0)
+            _band(ax, runs[0]["env_steps"], [r["true_returns"] for r in runs], linewidth=0.8,
+                  color=evaluated.get_color() if evaluated else None,
+                  label=f"{name}, training episodes", alpha=0.7)
         ax.set_title(f"{env} (delayed reward)")
         ax.set_xlabel("environment steps")
         ax.set_ylabel("true episode return")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(envs):]:
         ax.axis("off")
     fig.tight_layout()

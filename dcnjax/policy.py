@@ -21,6 +21,10 @@ from brax.training import types as brax_types
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
+#: The hidden activations :func:`mlp_actor_critic` offers: Brax's default (swish) and the
+#: tanh of the PPO references (Schulman et al. 2017; the φ_GCN reference's MuJoCo networks).
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {"swish": jax.nn.swish, "tanh": jax.nn.tanh}
+
 #: The networks of an actor-critic, the keys of its parameter dict.
 NETWORKS: tuple[str, ...] = ("policy", "value", "shaped_value")
 
@@ -43,12 +47,15 @@ class ActorCritic(NamedTuple):
         actions under the current policy (``key``: for a sampled entropy estimate).
       values: ``(params, normalizer, obs, shaped) -> (V, V_shaped)``; ``V_shaped`` is the second
         critic's value when ``shaped`` (static) is true, else ``V`` again.
+      deterministic: ``(params, normalizer, obs) -> action``, the action evaluation plays (the
+        distribution's mode); optional, only :mod:`dcnjax.evaluation` needs it.
     """
 
     init: Callable[[jax.Array, jax.Array, jax.Array], Any]
     act: Callable[..., Action]
     evaluate: Callable[..., tuple[jax.Array, jax.Array]]
     values: Callable[..., tuple[jax.Array, jax.Array]]
+    deterministic: Callable[..., jax.Array] | None = None
 
 
 def mlp_actor_critic(
@@ -58,8 +65,13 @@ def mlp_actor_critic(
     policy_hidden: tuple[int, ...],
     value_hidden: tuple[int, ...],
     normalize_observations: bool = True,
+    activation: str = "swish",
 ) -> ActorCritic:
-    """Brax's PPO networks for continuous actions: MLP policy → tanh-normal, MLP critics."""
+    """Brax's PPO networks for continuous actions: MLP policy → tanh-normal, MLP critics, with
+    hidden activation ``activation`` (:data:`ACTIVATIONS`)."""
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
+    hidden_activation = ACTIVATIONS[activation]
     normalize = running_statistics.normalize if normalize_observations else brax_types.identity_observation_preprocessor
     nets = ppo_networks.make_ppo_networks(
         obs_size,
@@ -67,9 +79,10 @@ def mlp_actor_critic(
         preprocess_observations_fn=normalize,
         policy_hidden_layer_sizes=policy_hidden,
         value_hidden_layer_sizes=value_hidden,
+        activation=hidden_activation,
     )
     shaped_value = brax_networks.make_value_network(
-        obs_size, preprocess_observations_fn=normalize, hidden_layer_sizes=value_hidden, activation=jax.nn.swish,
+        obs_size, preprocess_observations_fn=normalize, hidden_layer_sizes=value_hidden, activation=hidden_activation,
     )
     dist = nets.parametric_action_distribution
 
@@ -95,4 +108,7 @@ def mlp_actor_critic(
             return v, v
         return v, shaped_value.apply(normalizer, params["shaped_value"], obs)
 
-    return ActorCritic(init=init, act=act, evaluate=evaluate, values=values)
+    def deterministic(params, normalizer, obs):
+        return dist.mode(nets.policy_network.apply(normalizer, params["policy"], obs))
+
+    return ActorCritic(init=init, act=act, evaluate=evaluate, values=values, deterministic=deterministic)

@@ -6,6 +6,7 @@ by :mod:`dcnjax.trainer`), and the policy is any :class:`~dcnjax.policy.ActorCri
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 import jax
@@ -31,11 +32,25 @@ class PPOBatch:
     shaped_target: jax.Array  # the second critic's (r + F), used only with a shaped critic
 
 
-def optimizer(learning_rate: float, max_grad_norm: float) -> optax.GradientTransformation:
-    """Adam with each network's gradient clipped to ``max_grad_norm`` on its own: the
-    critics' value targets must not set the scale of the policy's step."""
-    per_network = optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate))
+def optimizer(
+    learning_rate: float | optax.Schedule, max_grad_norm: float = float("inf")
+) -> optax.GradientTransformation:
+    """Adam with each network's gradient clipped to ``max_grad_norm`` on its own (no clip when
+    it is inf): the critics' value targets must not set the scale of the policy's step.
+    ``learning_rate`` is a step size or an optax schedule over each network's steps."""
+    clip = optax.identity() if math.isinf(max_grad_norm) else optax.clip_by_global_norm(max_grad_norm)
+    per_network = optax.chain(clip, optax.adam(learning_rate))
     return optax.multi_transform({name: per_network for name in NETWORKS}, {name: name for name in NETWORKS})
+
+
+def learning_rate(base: float, schedule: str, total_steps: int) -> float | optax.Schedule:
+    """The step size: ``base`` (``"constant"``), or ``"linear"``: from ``base`` down to 0 over
+    ``total_steps`` optimiser steps (the φ_GCN reference's --use-linear-lr-decay)."""
+    if schedule == "constant":
+        return base
+    if schedule == "linear":
+        return optax.linear_schedule(base, 0.0, total_steps)
+    raise ValueError(f"learning_rate_schedule must be constant or linear, got {schedule!r}")
 
 
 def loss(

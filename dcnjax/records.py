@@ -50,16 +50,19 @@ def read_records(path: Path) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
+#: A study record's result fields (older records lack the evaluation ones).
+RESULTS: tuple[str, ...] = (
+    "final_return", "final_train_return", "eval_returns", "eval_returns_std", "eval_env_steps",
+    "true_returns", "delayed_returns", "env_steps",
+)
 #: Per-iteration metrics that measure the machine, not the run.
 TIMINGS: tuple[str, ...] = ("wall_time_s",)
 
 
 def _quantities(record: dict) -> dict[str, np.ndarray]:
     """Everything a study record says about its run's numbers, timings aside."""
-    out = {"final_return": np.asarray(record["final_return"], float)}
+    out = {name: np.asarray(record[name], float) for name in RESULTS if name in record}
     out.update({f"diagnostics.{k}": np.asarray(v, float) for k, v in record.get("diagnostics", {}).items()})
-    for name in ("true_returns", "delayed_returns", "env_steps"):
-        out[name] = np.asarray(record[name], float)
     out.update({f"metrics.{k}": np.asarray(v, float) for k, v in record["metrics"].items() if k not in TIMINGS})
     return out
 

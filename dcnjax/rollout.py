@@ -102,3 +102,19 @@ def collect(
     keys = jax.random.split(key, unroll_length)
     (env_state, running, finished), traj = jax.lax.scan(step, (env_state, running, FinishedEpisodes(zero, zero, zero)), keys)
     return env_state, running, finished, traj
+
+
+def as_segments(tree: Any, segments: int) -> Any:
+    """Cut time-major ``(segments · T, N, ...)`` arrays into ``segments`` consecutive unrolls
+    of ``T`` steps laid side by side, ``(T, N · segments, ...)``, each env's unrolls together
+    (env-major, so a split of the env axis over devices keeps each env on its device). GAE
+    then treats each unroll as a segment bootstrapped at its end, as Brax's PPO does."""
+    if segments == 1:
+        return tree
+
+    def cut(x):
+        steps, n = x.shape[:2]
+        x = x.reshape((segments, steps // segments, n) + x.shape[2:])
+        return jnp.moveaxis(x, 0, 2).reshape((steps // segments, n * segments) + x.shape[3:])
+
+    return jax.tree.map(cut, tree)

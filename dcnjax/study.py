@@ -80,6 +80,7 @@ class Progress:
         self.start = None
         self.steps = 0.0
         self.returns: dict[int, float] = {}
+        self.evaluations: dict[int, float] = {}
         self.shaping: dict[str, float] = {}
         self.wall_time: dict[int, float] = {}  # seconds from the run's start to each iteration's end
 
@@ -95,13 +96,17 @@ class Progress:
         iteration, ret = int(metrics["iteration"]), float(metrics["true_return"])
         if np.isfinite(ret):
             self.returns[iteration] = ret
+        evaluated = float(metrics["eval_return"])
+        if np.isfinite(evaluated):
+            self.evaluations[iteration] = evaluated
         self.shaping = {name: float(metrics[name]) for name in PROGRESS_DIAGNOSTICS}
         elapsed = time.perf_counter() - self.start
         self.wall_time[iteration] = max(self.wall_time.get(iteration, 0.0), elapsed)
         self.bar.update(1)
         if self.bar.n % 10 == 0:
-            last = self.returns.get(max(self.returns), float("nan")) if self.returns else float("nan")
-            self.bar.set_postfix(steps_per_s=f"{self.steps / max(elapsed, 1e-9):,.0f}", ret=f"{last:.1f}",
+            last = lambda d: d[max(d)] if d else float("nan")
+            self.bar.set_postfix(steps_per_s=f"{self.steps / max(elapsed, 1e-9):,.0f}", eval=f"{last(self.evaluations):.1f}",
+                                 train=f"{last(self.returns):.1f}",
                                  **{label: f"{self.shaping[name]:.2f}" for name, label in PROGRESS_DIAGNOSTICS.items()})
 
     def close(self):
@@ -127,18 +132,23 @@ def run_seeds(cfg: TrainConfig, run: runs.ResumableRun, programs: dict, tracker:
 
 
 def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict, provenance_info: dict) -> list[dict]:
-    """One JSON record per seed of a finished run: identity, final return and diagnostics, the
+    """One JSON record per seed of a finished run: identity, final return (the last
+    evaluation) and training-episode return, diagnostics, the evaluations and training
     curves, every metric, timings, the config and where it ran."""
     batch = []
+    kept_apart = ("true_return", "delayed_return", "env_steps", "eval_return", "eval_return_std")
     for i, seed in enumerate(seeds):
         per_seed = {k: v[i] for k, v in metrics.items()}
+        evaluated = tables.evaluations(per_seed, cfg)
         batch.append({
             "env": cfg.env, "method": cfg.method, "seed": seed, "budget": cfg.total_steps,
-            "final_return": tables.final_return(per_seed["true_return_sum"], per_seed["episodes"]),
+            "final_return": evaluated["eval_returns"][-1] if evaluated["eval_returns"] else float("nan"),
+            "final_train_return": tables.final_train_return(per_seed["true_return_sum"], per_seed["episodes"]),
             "diagnostics": tables.final_diagnostics(per_seed),
+            **evaluated,
             "true_returns": per_seed["true_return"], "delayed_returns": per_seed["delayed_return"],
             "env_steps": per_seed["env_steps"],
-            "metrics": {k: v for k, v in per_seed.items() if k not in ("true_return", "delayed_return", "env_steps")},
+            "metrics": {k: v for k, v in per_seed.items() if k not in kept_apart},
             "timing": timing, "config": dataclasses.asdict(cfg), **provenance_info,
         })
     return batch
@@ -203,18 +213,26 @@ def check_flags(args: StudyArgs) -> dict[tuple[str, str], TrainConfig]:
 def write_summary(out: Path, args: StudyArgs, seeds: list[int], records: list[dict], info: dict, command: str) -> None:
     """``table.md`` (final returns, then the shaping diagnostics) and the figures; prints both tables."""
     table, diagnostics = tables.results_table(records), tables.diagnostics_table(records)
+    training = tables.results_table(records, "final_train_return")
+    cfg = args.config
     records_lib.write_atomic(
         out / "table.md",
-        f"# Delayed-reward MuJoCo (delay {args.config.delay}), final true return\n\n"
+        f"# Delayed-reward MuJoCo (delay {cfg.delay}): return of the final policy\n\n"
         f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
-        f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nCells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
+        f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \n"
+        + (f"Final return: the last evaluation, after the last update: {cfg.eval_envs} fresh environments play one "
+           f"episode (up to {cfg.episode_length} steps) with the deterministic policy, undelayed reward.  \n"
+           if cfg.eval_envs else "No evaluation (--eval-envs 0): only the training episodes' return is known.  \n")
+        + f
+        f"Cells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
         + table
+        + f"\n## Training episodes\n\n{tables.TRAINING_RETURN_NOTE}\n\n" + training
         + f"\n## Shaping diagnostics\n\n{tables.DIAGNOSTICS_NOTE}\n\n" + diagnostics,
     )
     figures.plot_curves(records, out / "curves.png")
     if any(r["method"] != "none" for r in records):
         figures.plot_diagnostics(records, out / "diagnostics.png")
-    print(table)
+    print("final return (last evaluation):\n" + table)
     print(diagnostics)
 
 
@@ -257,8 +275,8 @@ def main(args: StudyArgs) -> Path:
                   f"{timing['steps_per_s']:,.0f} env steps/s, program memory {timing['program_bytes'] / 2**30:.2f} GiB"
                   + (f", {skipped} skipped update(s)" if skipped else ""))
             batch = run_records(cfg, seeds, metrics, timing, {"command": command, **info})
-            if not np.isfinite([r["final_return"] for r in batch]).all():
-                print(f"warning: {label}: some seed finished no episode; raise --total-steps or lower --episode-length")
+            if not np.isfinite([r["final_train_return"] for r in batch]).all():
+                print(f"warning: {label}: some seed finished no training episode; raise --total-steps or lower --episode-length")
             records_lib.append_records(out / "results.jsonl", batch)
             records += batch
     finally:

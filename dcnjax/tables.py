@@ -1,5 +1,6 @@
-"""Tables of a study's records: the final true return per environment and method (Table 3's
-layout) and the shaping diagnostics at the end of each run."""
+"""Tables of a study's records: the final return per environment and method (Table 3's
+layout; the last evaluation of the policy, and the training episodes' return beside it) and
+the shaping diagnostics at the end of each run."""
 
 from __future__ import annotations
 
@@ -18,9 +19,13 @@ def _last_tenth(iterations: int) -> int:
     return max(1, iterations // 10)
 
 
-def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
+def final_train_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
     """Mean true return of the training episodes that ended in the last 10% of iterations
-    (or, if none did, in the last iteration in which any did); NaN if no episode ever ended."""
+    (or, if none did, in the last iteration in which any did); NaN if no episode ever ended.
+
+    Not the final policy's return: these episodes were played by the stochastic policy of
+    many updates (a 1,000-step episode spans 1,000 / unroll_length of them). A run's final
+    return is its last evaluation (:func:`evaluations`)."""
     k = _last_tenth(len(episodes))
     if episodes[-k:].sum() == 0:
         ended = np.flatnonzero(episodes)
@@ -28,6 +33,21 @@ def final_return(return_sums: np.ndarray, episodes: np.ndarray) -> float:
             return float("nan")
         k = len(episodes) - ended[-1]
     return float(return_sums[-k:].sum() / episodes[-k:].sum())
+
+
+def evaluations(metrics: dict[str, np.ndarray], config) -> dict[str, list[float]]:
+    """A run's evaluations, at the iterations :func:`dcnjax.evaluation.schedule` picks for
+    ``config`` (a :class:`~dcnjax.config.TrainConfig`): ``eval_returns`` (mean over the eval
+    envs), ``eval_returns_std`` and ``eval_env_steps`` (the env steps trained before each);
+    empty lists without evaluation (``eval_envs=0``)."""
+    from dcnjax import evaluation
+
+    n = len(metrics["iteration"])
+    due = np.asarray(evaluation.schedule(np.arange(n), warmup=config.warmup_batches, num_iterations=n,
+                                         every=config.evaluation_period)) & (config.eval_envs > 0)
+    pick = lambda name: [float(v) for v in np.asarray(metrics[name], np.float64)[due]]
+    return {"eval_returns": pick("eval_return"), "eval_returns_std": pick("eval_return_std"),
+            "eval_env_steps": pick("env_steps")}
 
 
 def _grouped(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
@@ -42,11 +62,12 @@ def _cell(samples: np.ndarray, statistic: stats.Statistic) -> str:
     return f"{est.value:.1f} [{est.low:.1f}, {est.high:.1f}]"
 
 
-def results_table(records: list[dict]) -> str:
+def results_table(records: list[dict], field: str = "final_return") -> str:
     """Table 3's layout in Markdown: one row per environment, mean and IQM per method.
 
-    Each cell is the statistic over seeds of the final true (undelayed) return, with its 95%
-    percentile-bootstrap confidence interval.
+    Each cell is the statistic over seeds of the record's ``field`` (``final_return``: the last
+    evaluation's undelayed return; ``final_train_return``: the training episodes' at the end),
+    with its 95% percentile-bootstrap confidence interval. ``steps``: the env steps of the runs.
     """
     groups = _grouped(records)
     envs = list(dict.fromkeys(r["env"] for r in records))
@@ -60,7 +81,7 @@ def results_table(records: list[dict]) -> str:
             if not runs:
                 row += ["–", "–"]
                 continue
-            finals = np.array([r["final_return"] for r in runs], np.float64)
+            finals = np.array([r[field] for r in runs], np.float64)
             finals = finals[np.isfinite(finals)]  # a seed that finished no episode has no return
             row += [_cell(finals, "mean"), _cell(finals, "iqm")] if finals.size else ["–", "–"]
             seeds.add(finals.size)
@@ -69,6 +90,12 @@ def results_table(records: list[dict]) -> str:
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 
+
+TRAINING_RETURN_NOTE = (
+    "The mean true return of the training episodes that ended in the last 10% of iterations, played by "
+    "the stochastic policy while it was being updated (an episode spans episode_length / unroll_length "
+    "updates, and envs that never terminate end their episodes together): not the final policy's return."
+)
 
 DIAGNOSTICS_NOTE = (
     "Each diagnostic's mean over the last 10% of a run's iterations (NaN ones skipped), then the "
@@ -91,13 +118,13 @@ def final_diagnostics(metrics: dict[str, np.ndarray]) -> dict[str, float]:
 def diagnostics_table(records: list[dict], row: tuple[str, ...] = ("env", "method"), *, with_return: bool = False) -> str:
     """Markdown: one row per distinct value of the record fields ``row`` (e.g. environment and
     method), the diagnostics of :func:`final_diagnostics` as mean over seeds [min, max], and
-    with ``with_return`` the mean final true return over the seeds. Plain PPO's runs (no
+    with ``with_return`` the mean final return (last evaluation) over the seeds. Plain PPO's runs (no
     shaping to diagnose) are left out."""
     groups = defaultdict(list)
     for r in records:
         if r["method"] != "none":
             groups[tuple(r[k] for k in row)].append(r)
-    header = list(row) + list(diagnostics.NAMES) + (["final true return"] if with_return else [])
+    header = list(row) + list(diagnostics.NAMES) + (["final return"] if with_return else [])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for key, runs in groups.items():
         cells = [METHOD_NAMES.get(v, v) if k == "method" else str(v) for k, v in zip(row, key)]

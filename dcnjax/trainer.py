@@ -18,7 +18,14 @@ these stages, in Algorithm 1's order (docs/method.md §11):
 8. **normaliser**: the observation statistics (Brax running statistics) absorb the batch.
    Everything above used the statistics the rollout acted with, so PPO's ratio starts at
    exactly 1. The first iteration is a warm-up that only primes them (a branch of the same
-   loop body).
+   loop body);
+9. **evaluation** (:mod:`dcnjax.evaluation`): every ``eval_every`` updates and after the last,
+   ``eval_envs`` fresh environments play one episode with the updated policy's deterministic
+   action and frozen observation statistics (``eval_return``, ``eval_return_std``; NaN in the
+   iterations between). Its keys are folded off the iteration's, so it changes no training.
+
+With ``unrolls_per_batch`` > 1 the rollout collects that many consecutive unrolls per env,
+and stages 2–7 see them side by side as separate GAE segments (Brax's PPO batch).
 
 Plain PPO (``config.shaping is None``) skips stages 2–5 and the mix. The whole run is one
 ``lax.scan`` under one ``jax.jit``; ``jax.vmap(train)`` over keys trains several seeds in one
@@ -55,7 +62,7 @@ from brax.training.acme import running_statistics, specs
 from flax import struct
 
 from dcnjax import devices as devices_lib
-from dcnjax import diagnostics, health, ppo
+from dcnjax import diagnostics, evaluation, health, ppo
 from dcnjax import envs as dcn_envs
 from dcnjax import graph as graph_lib
 from dcnjax import reward_normalization as reward_norm
@@ -81,8 +88,10 @@ LEARN_METRICS: tuple[str, ...] = (
 #: ``skipped_updates`` the run's count so far.
 METRIC_NAMES: tuple[str, ...] = (
     "iteration", "env_steps", "true_return", "delayed_return", "episodes", "true_return_sum", "reward_mean",
-    "return_std", "nonfinite", "skipped_updates",
+    "return_std", "nonfinite", "skipped_updates", "eval_return", "eval_return_std",
 ) + LEARN_METRICS
+#: Folded into an iteration's key for its evaluation's key.
+EVALUATION_STREAM = 0x0E7A1
 
 #: The ``jax.named_scope`` of each stage of an iteration: the rollout and, inside it, the start
 #: states, policy sampling and physics; the reward normaliser; the graph sums, PageRank + the
@@ -90,7 +99,7 @@ METRIC_NAMES: tuple[str, ...] = (
 #: statistics; and the iteration's own bookkeeping between them (``iteration``).
 STAGES: tuple[str, ...] = (
     "rollout", "reset_states", "policy", "env_step", "reward_normalizer", "graph_sums", "operator", "dcn_fit",
-    "potentials", "advantages", "ppo_update", "normalizer", "iteration",
+    "potentials", "advantages", "ppo_update", "normalizer", "evaluation", "iteration",
 )
 
 
@@ -240,11 +249,16 @@ def make_trainer(
     obs_size, action_size = dcn_envs.observation_size(base_env), base_env.action_size
     actor = actor_critic or mlp_actor_critic(
         obs_size, action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
-        normalize_observations=config.normalize_observations,
+        normalize_observations=config.normalize_observations, activation=config.activation,
     )
+    eval_env = evaluation.evaluation_env(base_env, config.eval_envs) if config.eval_envs else None
     shaping = config.shaping
     shaped_critic = shaping is not None and shaping.shaped_critic
-    optimizer = ppo.optimizer(config.learning_rate, config.max_grad_norm)
+    optimizer = ppo.optimizer(
+        ppo.learning_rate(config.learning_rate, config.learning_rate_schedule,
+                          config.num_updates * config.update_epochs * config.num_minibatches),
+        config.max_grad_norm,
+    )
     dcn_optimizer = optax.adam(shaping.dcn_learning_rate) if shaping is not None else None
     num_iterations = config.num_iterations
     loss_fn = functools.partial(
@@ -305,7 +319,8 @@ def make_trainer(
     # ---- 1. rollout and the reward PPO learns from ----------------------------------------
     def rollout(ts: TrainState, key) -> tuple[TrainState, Rollout, FinishedEpisodes]:
         env_state, running, finished, traj = collect(
-            train_env, actor, ts.params, ts.normalizer, ts.env_state, ts.episode_returns, key, config.unroll_length, split
+            train_env, actor, ts.params, ts.normalizer, ts.env_state, ts.episode_returns, key,
+            config.unroll_length * config.unrolls_per_batch, split,
         )
         count = finished.count
         any_finished = count > 0
@@ -482,21 +497,42 @@ def make_trainer(
             code = jnp.where(before.halted, 0, code)
         return ts, code
 
+    # ---- evaluation of the updated policy (dcnjax.evaluation) --------------------------------
+    def evaluate(ts: TrainState, index, key) -> Metrics:
+        """``eval_return`` and ``eval_return_std`` at the scheduled iterations, NaN between."""
+        nan = {"eval_return": jnp.full((), jnp.nan), "eval_return_std": jnp.full((), jnp.nan)}
+        if eval_env is None:
+            return nan
+
+        def play(ts):
+            mean, std = evaluation.evaluate(eval_env, actor, ts.params, ts.normalizer, key, config.episode_length)
+            return {"eval_return": mean, "eval_return_std": std}
+
+        due = evaluation.schedule(index, warmup=config.warmup_batches, num_iterations=num_iterations,
+                                  every=config.evaluation_period)
+        # `index` is unbatched under vmap over seeds, so this is a real branch.
+        return jax.lax.cond(due, play, lambda ts: nan, ts)
+
     # ---- one iteration ------------------------------------------------------------------
     @jax.named_scope("iteration")
     def iteration(ts: TrainState, index):
         before = ts
+        k_eval = jax.random.fold_in(ts.key, EVALUATION_STREAM)  # leaves the training's keys as they are
         key, k_roll, k_ppo = jax.random.split(ts.key, 3)
         ts = ts.replace(key=key)
         with jax.named_scope("rollout"):
             ts, traj, finished = rollout(ts, k_roll)
         with jax.named_scope("reward_normalizer"):
             ts, reward, return_std = learning_reward(ts, traj)
+        # Each env's consecutive unrolls side by side: (unroll_length, num_envs · unrolls_per_batch).
+        traj, reward = split(rollout_lib.as_segments((traj, reward), config.unrolls_per_batch), axis=1)
         # `index` comes from the scan, not from the (vmapped) state: the cond stays a branch.
         ts, stats, code = jax.lax.cond(index < config.warmup_batches, warm_up, learn, ts, traj, reward, index, k_ppo)
         with jax.named_scope("normalizer"):
             ts = update_normalizer(ts, traj, code)
         ts, code = count_failures(before, ts, code)
+        with jax.named_scope("evaluation"):
+            stats.update(evaluate(ts, index, k_eval))
         stats.update(
             iteration=index.astype(jnp.float32),
             env_steps=ts.env_steps.astype(jnp.float32),

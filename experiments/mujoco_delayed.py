@@ -6,9 +6,10 @@
 
 For every environment and method, the seeds train in one compiled program (``jax.vmap`` over
 keys). Writes to ``--out``: ``results.jsonl`` (one record per run), ``table.md`` (mean and IQM of
-the final true return with 95% bootstrap CIs, then the shaping diagnostics), ``curves.png``
-(true return vs env steps) and ``diagnostics.png`` (the shaping diagnostics per iteration), and
-prints both tables. Seeds ``--seed-start`` … are evaluation seeds: tune on others.
+the final return, the last evaluation of the deterministic policy, with 95% bootstrap CIs; the
+training episodes' return; the shaping diagnostics), ``curves.png`` (evaluation and training
+returns vs env steps) and ``diagnostics.png`` (the shaping diagnostics per iteration), and
+prints the tables. Seeds ``--seed-start`` … are evaluation seeds: tune on others.
 
 Long runs are safe to interrupt: every ``--checkpoint-every`` iterations the full training
 state is checkpointed (orbax, atomically) under ``--out``/checkpoints, and ``--resume``

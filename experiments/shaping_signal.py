@@ -100,7 +100,8 @@ def main(args: Args) -> Path:
         seconds = time.perf_counter() - t0
         batch = [{
             "variant": name, "env": args.env, "method": cfg.method, "seed": seed, "changes": VARIANTS[name][1],
-            "final_return": tables.final_return(metrics["true_return_sum"][i], metrics["episodes"][i]),
+            "final_return": (tables.evaluations({k: v[i] for k, v in metrics.items()}, cfg)["eval_returns"] or [np.nan])[-1],
+            "final_train_return": tables.final_train_return(metrics["true_return_sum"][i], metrics["episodes"][i]),
             "diagnostics": tables.final_diagnostics({k: v[i] for k, v in metrics.items()}),
             "metrics": {k: metrics[k][i] for k in kept}, "seconds": seconds,
             "config": dataclasses.asdict(cfg), "command": command, **info,
@@ -115,7 +116,7 @@ def main(args: Args) -> Path:
             f"Command: `{command}`  \nSeeds {seeds} (development seeds); {configs[args.variants[0]].total_steps:,} "
             f"steps a run; device {info['device']}; jax {info['versions']['jax']}; dcnjax commit "
             f"{info['commit'] or 'unknown'}.  \n{tables.DIAGNOSTICS_NOTE} The last column is the mean "
-            f"final true return over the seeds (not a comparison: two seeds, and not what these runs tune).\n\n"
+            f"final return (last evaluation) over the seeds (not a comparison: two seeds, and not what these runs tune).\n\n"
             + table)
     records_lib.write_atomic(out / "table.md", text)
     print(text)

@@ -85,3 +85,23 @@ def test_mix_advantages_standardises_each_part_before_weighting():
     np.testing.assert_allclose(mix_advantages(100 * a, b, 0.5), mix_advantages(a, b, 0.5), rtol=1e-4, atol=1e-5)
     s = np.asarray(standardize(a))
     assert abs(s.mean()) < 1e-5 and s.std() == pytest.approx(1.0, abs=1e-4)
+
+
+def test_segments_bootstrap_at_their_ends_like_separate_unrolls():
+    """Two consecutive unrolls of each env side by side (rollout.as_segments) give GAE of each
+    unroll on its own, bootstrapped from V(s') at its end (Brax's PPO batch); not GAE over the
+    whole 2T-step window (the negative control)."""
+    from dcnjax.rollout import as_segments
+
+    rewards, values, next_values, terminated, done = episode_batch(seed=4, T=12, E=5)
+    seg = lambda x: np.asarray(as_segments(x, 2))
+    adv, _ = gae(seg(rewards), seg(values), seg(next_values), seg(terminated), seg(done), GAMMA, LAM)
+    assert adv.shape == (6, 10)
+    for e in range(5):
+        for k in range(2):  # column e·2 + k: env e's k-th unroll (env-major)
+            window = slice(6 * k, 6 * k + 6)
+            want = gae_loop(*(x[window, e:e + 1] for x in (rewards, values, next_values, terminated, done)), GAMMA, LAM)
+            np.testing.assert_allclose(adv[:, 2 * e + k], want[:, 0], rtol=1e-5, atol=1e-6)
+    whole = gae_loop(rewards, values, next_values, terminated, done, GAMMA, LAM)
+    assert not np.allclose(adv[:, 0], whole[:6, 0], atol=1e-3)
+    assert as_segments(rewards, 1) is rewards

@@ -29,15 +29,30 @@ from dcnjax.shaping import ShapingConfig
     (dict(method="rnd"), "method must be one of"),
     (dict(shaping="rnd"), "shaping must be a ShapingConfig or None"),
     (dict(shaping=dict(graph_nodes=100)), "power of two"),
-    (dict(shaping=dict(graph_mode="trajectory", graph_nodes=64)), "graph_nodes >= num_envs"),
+    (dict(shaping=dict(graph_mode="trajectory", graph_nodes=64)), "graph_nodes >= the batch size"),
     (dict(learning_rate=-1.0), "learning_rate must be a positive number"),
     (dict(policy_hidden=()), "policy_hidden must be a non-empty tuple"),
     (dict(on_nonfinite="warn"), "on_nonfinite must be one of"),
+    (dict(unrolls_per_batch=0), "unrolls_per_batch must be an integer >= 1"),
+    (dict(unrolls_per_batch=3, num_minibatches=5), "num_envs × unroll_length × unrolls_per_batch = 384 must be divisible"),
+    (dict(eval_envs=-1), "eval_envs must be an integer >= 0"),
+    (dict(eval_every=1.5), "eval_every must be an integer >= 0"),
+    (dict(activation="relu"), "activation must be one of"),
+    (dict(learning_rate_schedule="cosine"), "learning_rate_schedule must be one of"),
+    (dict(max_grad_norm=0.0), r"max_grad_norm must be a positive number \(inf for none\)"),
 ])
 def test_config_validation(fast_config, bad, message):
     with pytest.raises(ValueError, match=message) as info:
         replace(fast_config, **bad)
     assert "\n" not in str(info.value)
+
+
+def test_batch_and_evaluation_period(fast_config):
+    cfg = replace(fast_config, unrolls_per_batch=2, max_grad_norm=float("inf"), total_steps=8 * 16 * 2 * 26)
+    assert cfg.batch_size == 8 * 16 * 2 and cfg.num_iterations == 26 and cfg.num_updates == 25
+    assert cfg.evaluation_period == 2  # a tenth of the updates: at least 10 evaluations
+    assert replace(cfg, eval_every=7).evaluation_period == 7
+    assert replace(cfg, total_steps=8 * 16 * 2 * 5).evaluation_period == 1
 
 
 def test_shaping_settings_are_validated_even_for_plain_ppo(fast_config):
@@ -62,20 +77,41 @@ def test_configs_are_hashable_values(fast_config):
 # ---- presets ------------------------------------------------------------------------------------
 
 def test_presets():
-    for name in ("brax", "paper", "cpu"):
+    for name in PRESETS:
+        s = preset(name).shaping
+        assert (s.pagerank.mu, s.eta) == (0.01, 10.0) and preset(name).method == "dcn"
+    for name in ("brax", "cpu"):
         cfg = preset(name)
-        s = cfg.shaping
-        assert (s.pagerank.mu, s.eta, s.delta, cfg.clip_eps, cfg.entropy_coef, cfg.gamma) == (0.01, 10.0, 0.9, 0.1, 0.01, 0.99)
-        assert cfg.method == "dcn"
+        assert (cfg.shaping.delta, cfg.clip_eps, cfg.entropy_coef, cfg.gamma) == (0.9, 0.1, 0.01, 0.99)
+    # The φ_GCN reference's MuJoCo PPO command (the seed's MuJoCo setting).
     paper = preset("paper")
-    assert (paper.num_envs, paper.unroll_length, paper.num_minibatches, paper.learning_rate) == (8, 128, 4, 2.5e-4)
+    assert paper.batch_size == 2048 and paper.batch_size // paper.num_minibatches == 64
+    assert (paper.update_epochs, paper.learning_rate, paper.learning_rate_schedule, paper.entropy_coef) == (10, 3e-4, "linear", 0.0)
+    assert (paper.clip_eps, paper.max_grad_norm, paper.gamma, paper.gae_lambda, paper.total_steps) == (0.2, 0.5, 0.99, 0.95, 3_000_000)
+    assert (paper.policy_hidden, paper.value_hidden, paper.activation, paper.normalize_rewards) == ((64, 64), (64, 64), "tanh", True)
+    # Brax's published PPO settings: 327,680 env steps per update, minibatches of Brax's
+    # batch_size × unroll_length, its discount, entropy cost, epochs and reward scaling.
+    brax_settings = {  # env: (num_envs, unroll_length, Brax's batch_size, epochs, discount, entropy, reward scaling)
+        "halfcheetah": (2048, 20, 512, 8, 0.95, 1e-3, 1.0),
+        "ant": (4096, 5, 2048, 4, 0.97, 1e-2, 10.0),
+        "humanoid": (2048, 10, 1024, 8, 0.97, 1e-3, 0.1),
+    }
+    for env, (envs, unroll, brax_batch, epochs, gamma, entropy, scale) in brax_settings.items():
+        cfg = preset(f"brax_{env}")
+        assert cfg.batch_size == brax_batch * 32 * unroll == 327_680 and cfg.num_minibatches == 32
+        assert cfg.batch_size // cfg.num_minibatches == brax_batch * unroll
+        assert (cfg.num_envs, cfg.unroll_length, cfg.update_epochs, cfg.gamma, cfg.entropy_coef, cfg.reward_scale) == (
+            envs, unroll, epochs, gamma, entropy, scale)
+        assert (cfg.clip_eps, cfg.max_grad_norm, cfg.normalize_rewards) == (0.3, float("inf"), False)
+        assert (cfg.policy_hidden, cfg.value_hidden, cfg.total_steps) == ((32,) * 4, (256,) * 5, 50_000_000)
     control = preset("control")
     assert control.env == "corridor" and control.shaping.delta == 0.5 and not control.shaping.shaped_critic
     assert (control.shaping.graph_nodes, control.shaping.graph_assignment) == (64, "centroids")
     assert preset("cpu").shaping.graph_nodes == 128
-    assert set(PRESETS) == {"brax", "paper", "cpu", "control"}
+    names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, cpu, control"
+    assert ", ".join(PRESETS) == names
     for name in ("gpu", "seed"):  # "seed" is now "paper"
-        with pytest.raises(ValueError, match=f"unknown preset '{name}'; valid presets: brax, paper, cpu, control"):
+        with pytest.raises(ValueError, match=f"unknown preset '{name}'; valid presets: {names}"):
             preset(name)
 
 

@@ -135,3 +135,22 @@ def test_observation_normaliser_is_read_only_when_asked():
     # Unnormalised, the networks read the observations as they are.
     expected, _ = numpy_log_prob(params, obs, fresh, raw)
     np.testing.assert_allclose(actor.evaluate(params, fitted, obs, raw, jax.random.key(0))[0], expected, rtol=1e-4, atol=1e-4)
+
+
+def test_deterministic_action_is_the_tanh_of_the_mean_and_tanh_networks_use_tanh():
+    actor, params = build()
+    stats, obs = normalizer(2), observations()
+    loc = numpy_mlp(params["policy"], numpy_inputs(obs, stats))[:, :ACT]
+    np.testing.assert_allclose(actor.deterministic(params, stats, obs), np.tanh(loc), rtol=1e-5, atol=1e-6)
+    # tanh hidden layers: the same parameters give the numpy forward pass with tanh, and not swish's.
+    tanh_actor = mlp_actor_critic(OBS, ACT, policy_hidden=(8, 8), value_hidden=(6,), activation="tanh")
+    layers = params["policy"]["params"]
+    x = numpy_inputs(obs, stats)
+    for i in range(len(layers)):
+        x = x @ np.asarray(layers[f"hidden_{i}"]["kernel"], np.float64) + np.asarray(layers[f"hidden_{i}"]["bias"])
+        x = np.tanh(x) if i < len(layers) - 1 else x
+    got = tanh_actor.deterministic(params, stats, obs)
+    np.testing.assert_allclose(got, np.tanh(x[:, :ACT]), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(got, np.tanh(loc), atol=1e-3)
+    with pytest.raises(ValueError, match="activation"):
+        mlp_actor_critic(OBS, ACT, policy_hidden=(8,), value_hidden=(6,), activation="relu")

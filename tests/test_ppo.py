@@ -232,3 +232,19 @@ def test_optimizer_clips_each_network_on_its_own():
     # policy's step, and this test can tell.
     shared = run(optax.chain(optax.clip_by_global_norm(max_norm), optax.adam(lr)), grads)
     assert not np.allclose(shared[0]["policy"], updates[0]["policy"], rtol=0.1)
+
+
+def test_linear_learning_rate_decays_to_zero_and_inf_max_grad_norm_does_not_clip():
+    lr = ppo.learning_rate(0.1, "linear", 10)
+    assert [float(lr(t)) for t in (0, 5, 10, 20)] == pytest.approx([0.1, 0.05, 0.0, 0.0])
+    assert ppo.learning_rate(0.1, "constant", 10) == 0.1
+    params = {"policy": jnp.zeros(3), "value": jnp.zeros(2), "shaped_value": jnp.zeros(2)}
+    grads = {"policy": jnp.array([1e3, -2e3, 5e2]), "value": jnp.array([1e6, 1.0]), "shaped_value": jnp.ones(2)}
+    unclipped = ppo.optimizer(0.01, float("inf"))
+    updates, _ = unclipped.update(grads, unclipped.init(params), params)
+    plain = optax.adam(0.01)
+    for name in NETWORKS:  # Adam alone, whatever the gradient's norm
+        want, _ = plain.update(grads[name], plain.init(params[name]), params[name])
+        np.testing.assert_allclose(updates[name], want, rtol=1e-6)
+    clipped, _ = ppo.optimizer(0.01, 1.0).update(grads, ppo.optimizer(0.01, 1.0).init(params), params)
+    assert not np.allclose(clipped["value"], updates["value"])  # the control: a finite clip changes the step

@@ -32,7 +32,7 @@ def test_shaping_signal_script_tabulates_each_variants_diagnostics(tmp_path):
         assert r["method"] == "dcn" and r["config"]["env"] == "corridor" and r["config"]["total_steps"] == 4 * preset("cpu").batch_size
         assert set(r["diagnostics"]) == set(diagnostics.NAMES) and len(r["metrics"]["true_return"]) == 4
     table = (out / "table.md").read_text()
-    assert "| first release | φ_DCN |" in table and "| shuffled Φ | φ_DCN |" in table and "final true return" in table
+    assert "| first release | φ_DCN |" in table and "| shuffled Φ | φ_DCN |" in table and "final return" in table
     bad = subprocess.run([sys.executable, str(SCRIPT), "--variants", "nope", "--out", str(tmp_path / "x")],
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad.returncode == 1 and "unknown variant" in bad.stderr and not (tmp_path / "x").exists()

@@ -7,17 +7,17 @@ import pytest
 from dcnjax import diagnostics, tables
 
 
-def test_final_return_is_the_mean_over_the_episodes_of_the_last_tenth():
+def test_final_train_return_is_the_mean_over_the_episodes_of_the_last_tenth():
     episodes = np.array([1, 0, 2, 0, 0, 0, 0, 0, 1, 3, 2, 2, 0, 0, 0, 0, 0, 0, 1, 1], float)
     sums = episodes * np.arange(20)  # every episode ending in iteration i returned i
     # The last 10% of 20 iterations: 18 and 19, one episode each.
-    assert tables.final_return(sums, episodes) == pytest.approx((18 + 19) / 2)
+    assert tables.final_train_return(sums, episodes) == pytest.approx((18 + 19) / 2)
     # None ended in the last tenth: the iterations from the last one in which any did.
     late_none = episodes.copy()
     late_none[-2:] = 0
-    assert tables.final_return(late_none * np.arange(20), late_none) == pytest.approx(11.0)
-    assert np.isnan(tables.final_return(np.zeros(5), np.zeros(5)))  # no episode ever ended
-    assert tables.final_return(np.array([6.0]), np.array([3.0])) == 2.0  # one iteration: itself
+    assert tables.final_train_return(late_none * np.arange(20), late_none) == pytest.approx(11.0)
+    assert np.isnan(tables.final_train_return(np.zeros(5), np.zeros(5)))  # no episode ever ended
+    assert tables.final_train_return(np.array([6.0]), np.array([3.0])) == 2.0  # one iteration: itself
 
 
 def record(env, method, seed, final, diagnostic=0.5):
@@ -40,7 +40,7 @@ def test_diagnostics_table_leaves_out_plain_ppo():
     records = [record("hopper", "none", 0, 1.0), record("hopper", "dcn", 0, 2.0, 0.25), record("hopper", "dcn", 1, 4.0, 0.75)]
     table = tables.diagnostics_table(records, with_return=True)
     header, _, *rows = table.splitlines()
-    assert header == "| env | method | " + " | ".join(diagnostics.NAMES) + " | final true return |"
+    assert header == "| env | method | " + " | ".join(diagnostics.NAMES) + " | final return |"
     assert rows == ["| hopper | φ_DCN | " + " | ".join(["0.500 [0.250, 0.750]"] * len(diagnostics.NAMES)) + " | 3.0 |"]
     by_variant = tables.diagnostics_table([dict(r, variant="v") for r in records], row=("variant", "method"))
     assert by_variant.splitlines()[2].startswith("| v | φ_DCN | 0.500")
