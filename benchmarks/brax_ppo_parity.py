@@ -143,6 +143,8 @@ def run_brax(cfg: config_lib.TrainConfig, seed: int, evaluations: int) -> dict:
     def progress(step, metrics):
         points.append((time.perf_counter(), int(step), float(metrics["eval/episode_reward"]),
                        float(metrics.get("eval/episode_reward_std", np.nan))))
+        print(f"  brax seed {seed}: {step:,} env steps, eval return {points[-1][2]:.1f}, "
+              f"{points[-1][0] - t0:.0f} s", flush=True)
 
     t0 = time.perf_counter()
     brax_ppo.train(environment=envs.brax_env(cfg.env), seed=seed, progress_fn=progress,
@@ -210,19 +212,23 @@ def main(args: Args) -> None:
     info = provenance.environment_info()
     print(f"device {info['device']}, jax {info['versions']['jax']}; {cfg.env}, {cfg.total_steps:,} env steps, "
           f"{cfg.num_iterations} batches of {cfg.batch_size:,}, an evaluation every {per_eval}; seeds {seeds}", flush=True)
-    runs = []
-    if "ours" in args.implementations:
-        runs += run_ours(cfg, seeds)
-        print(f"ours: {runs[-1]['steps_per_s']:,.0f} env steps/s; final eval returns "
-              f"{[round(r['eval_returns'][-1], 1) for r in runs]}", flush=True)
-    if "brax" in args.implementations:
-        for seed in seeds:
-            runs.append(run_brax(cfg, seed, args.evaluations))
-            print(f"brax seed {seed}: {runs[-1]['steps_per_s']:,.0f} env steps/s, wall {runs[-1]['wall_s']:.0f} s, "
-                  f"final eval return {runs[-1]['eval_returns'][-1]:.1f}", flush=True)
     context = {"env": cfg.env, "preset": args.preset, "config": dataclasses.asdict(cfg), "command": provenance.command_line(), **info}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    records.append_records(args.out, [{**context, **r} for r in runs])
+    runs = []
+
+    def keep(batch: list[dict]) -> None:  # each implementation's runs recorded as soon as they end
+        runs.extend(batch)
+        records.append_records(args.out, [{**context, **r} for r in batch])
+
+    if "ours" in args.implementations:
+        keep(run_ours(cfg, seeds))
+        print(f"ours: {runs[-1]['steps_per_s']:,.0f} env steps/s, compile {runs[-1]['compile_s']:.0f} s, run "
+              f"{runs[-1]['run_s']:.0f} s; final eval returns {[round(r['eval_returns'][-1], 1) for r in runs]}", flush=True)
+    if "brax" in args.implementations:
+        for seed in seeds:
+            keep([run_brax(cfg, seed, args.evaluations)])
+            print(f"brax seed {seed}: {runs[-1]['steps_per_s']:,.0f} env steps/s, wall {runs[-1]['wall_s']:.0f} s, "
+                  f"final eval return {runs[-1]['eval_returns'][-1]:.1f}", flush=True)
     record_benchmark(
         RESULTS, "brax_ppo_parity.py",
         f"{cfg.env}, preset {args.preset}, undelayed, {cfg.total_steps:,} env steps per seed ({cfg.num_iterations} batches "
