@@ -114,7 +114,14 @@ def brax_arguments(cfg: config_lib.TrainConfig, evaluations: int) -> dict:
 
 def run_ours(cfg: config_lib.TrainConfig, seeds: list[int]) -> list[dict]:
     """All seeds in one vmapped program: compile, then one timed run."""
-    fn = jax.jit(jax.vmap(trainer.make_train(cfg)))
+    start = time.perf_counter()
+
+    def progress(metrics):  # once per iteration and seed, from inside the compiled run
+        if np.isfinite(metrics["eval_return"]):
+            print(f"  ours: {int(metrics['env_steps']):,} env steps, eval return {float(metrics['eval_return']):.1f}, "
+                  f"{time.perf_counter() - start:.0f} s", flush=True)
+
+    fn = jax.jit(jax.vmap(trainer.make_train(cfg, progress=progress)))
     keys = trainer.seed_keys(seeds)
     t0 = time.perf_counter()
     compiled = fn.lower(keys).compile()
