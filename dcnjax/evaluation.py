@@ -1,4 +1,4 @@
-"""Evaluation of the current policy inside the compiled training program (docs/method.md §12).
+"""Evaluation of the current policy inside the compiled training program (docs/training.md, "Evaluation").
 
 :func:`evaluate` plays ``num_envs`` fresh environments for one episode each (up to
 ``max_steps`` steps, an episode's time limit) with the policy's deterministic action, and

@@ -50,13 +50,21 @@ def test_run_records_hold_the_nested_config_and_each_seeds_curves(fast_config):
     metrics["true_return"] = np.array([np.arange(n), 10 + np.arange(n)], float)
     metrics["true_return_sum"], metrics["episodes"] = 2.0 * metrics["true_return"], np.full((2, n), 2.0)
     metrics["env_steps"] = np.broadcast_to(fast_config.batch_size * np.arange(1, n + 1), (2, n))
+    # Evaluations after updates 2, 4 and 5 (iterations 2, 4, 5), NaN between.
+    metrics["eval_return"] = np.full((2, n), np.nan)
+    metrics["eval_return"][:, [2, 4, 5]] = [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]
+    metrics["eval_return_std"] = np.where(np.isnan(metrics["eval_return"]), np.nan, 0.5)
     timing, info = {"run_s": 1.0}, {"device": "cpu:", "command": "python x.py"}
-    for cfg in (fast_config, fast_config.with_method("none")):
+    for cfg in (replace(fast_config, eval_every=2), replace(fast_config, eval_every=2, method="none")):
         records = study.run_records(cfg, [100, 101], metrics, timing, info)
         assert [(r["env"], r["method"], r["seed"], r["budget"]) for r in records] == [
             ("fast", cfg.method, 100, cfg.total_steps), ("fast", cfg.method, 101, cfg.total_steps)]
-        assert [r["final_return"] for r in records] == [n - 1, 10 + n - 1]  # the last iteration's episodes
+        assert [r["final_return"] for r in records] == [3.0, 6.0]  # the last evaluation
+        assert records[1]["eval_returns"] == [4.0, 5.0, 6.0] and records[1]["eval_returns_std"] == [0.5] * 3
+        assert records[0]["eval_env_steps"] == [fast_config.batch_size * k for k in (3, 5, 6)]
+        assert [r["final_train_return"] for r in records] == [n - 1, 10 + n - 1]  # the last iteration's episodes
         assert list(records[1]["true_returns"]) == list(10 + np.arange(n))
+        assert "eval_return" not in records[0]["metrics"]
         assert set(records[0]["diagnostics"]) == set(diagnostics.NAMES)
         assert "true_return" not in records[0]["metrics"] and "dcn_loss" in records[0]["metrics"]
         assert records[0]["timing"] == timing and records[0]["device"] == "cpu:"
@@ -71,10 +79,11 @@ def test_progress_tracks_the_last_finite_return_and_the_wall_time():
     progress = study.Progress(iterations=3, seeds=2, batch_size=10, label="fast/φ_DCN", enabled=False)
     progress.open()
     shaping = {name: 0.5 for name in study.PROGRESS_DIAGNOSTICS}
-    for iteration, ret in ((0, np.nan), (1, 3.0), (0, np.nan), (2, 4.0)):
-        progress({"iteration": iteration, "true_return": ret, **shaping})
+    for iteration, ret, evaluated in ((0, np.nan, np.nan), (1, 3.0, 7.0), (0, np.nan, np.nan), (2, 4.0, np.nan)):
+        progress({"iteration": iteration, "true_return": ret, "eval_return": evaluated, **shaping})
     progress.close()
     assert progress.returns == {1: 3.0, 2: 4.0} and progress.steps == 40
+    assert progress.evaluations == {1: 7.0}
     assert set(progress.wall_time) == {0, 1, 2} and progress.wall_time[2] >= progress.wall_time[0] >= 0
     assert progress.shaping == shaping
 

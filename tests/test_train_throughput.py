@@ -26,7 +26,9 @@ def bench():
 def test_the_base_config_has_the_benchmarks_env_and_budget(bench):
     base = bench.base_config(bench.Args(env="fast", iterations=4))
     assert base.env == "fast" and base.num_iterations == 4 and base.total_steps == 4 * base.batch_size
-    assert replace(base, env=PRESETS["cpu"].env, total_steps=PRESETS["cpu"].total_steps) == PRESETS["cpu"]  # nothing else
+    cpu = PRESETS["cpu"]
+    assert replace(base, env=cpu.env, total_steps=cpu.total_steps, eval_envs=cpu.eval_envs) == cpu  # nothing else
+    assert base.eval_envs == 0  # the timed runs do not evaluate (one more run measures evaluation)
     with pytest.raises(ValueError, match="--repeats must be >= 1"):
         bench.base_config(bench.Args(repeats=0))
 

@@ -86,9 +86,12 @@ def test_shaping_runs_end_to_end_on_mjx(method):
     cfg = preset("cpu", env="inverted_pendulum", method=method, total_steps=32 * 32 * 6,
                  num_envs=32, unroll_length=32, shaping={"graph_nodes": 64})
     state, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
-    for name in trainer.METRIC_NAMES:
-        assert np.all(np.isfinite(m[name])), name
     learning = slice(cfg.warmup_batches, None)
+    for name in trainer.METRIC_NAMES:
+        # Evaluations: after every update here (5 updates: at most a tenth apart), none in the warm-up.
+        values = m[name][learning] if name.startswith("eval_") else m[name]
+        assert np.all(np.isfinite(values)), name
+    assert np.all(np.isnan(m["eval_return"][: cfg.warmup_batches]))
     assert np.all(m["dcn_loss"][learning] > 0) and np.all(m["shaping_std"][learning] > 0)
     assert np.all(m["dcn_loss"][: cfg.warmup_batches] == 0)
     assert np.all(m["env_steps"] == 32 * 32 * np.arange(1, 7))  # the first batch is the warm-up
@@ -139,6 +142,9 @@ def test_graph_and_operator_options_run_end_to_end(fast_config, shaping):
     state, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
     for name in trainer.METRIC_NAMES:
         if name in ("true_return", "delayed_return"):  # NaN until an episode ends
+            continue
+        if name.startswith("eval_"):  # NaN between evaluations (tests/test_evaluation.py)
+            assert np.all(np.isfinite(m[name][-1])), name
             continue
         if name in UNDEFINED_ON_TINY_GRAPHS:  # NaN where undefined, never inf
             assert not np.any(np.isinf(m[name])), name
