@@ -15,7 +15,7 @@ from typing import Literal
 
 import tyro
 
-from dcnjax import health, validation
+from dcnjax import evaluation, health, validation
 from dcnjax.envs import ENVIRONMENTS
 from dcnjax.policy import ACTIVATIONS
 from dcnjax.shaping import ShapingConfig
@@ -139,7 +139,7 @@ class TrainConfig:
     @property
     def evaluation_period(self) -> int:
         """Updates between evaluations: ``eval_every``, or a tenth of the run's updates."""
-        return self.eval_every or max(1, self.num_updates // 10)
+        return self.eval_every or evaluation.default_every(self.num_updates)
 
     @property
     def warmup_batches(self) -> int:

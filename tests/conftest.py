@@ -48,6 +48,19 @@ FAST = TrainConfig(
 POISON_STEP = 3 * FAST.unroll_length + 5
 
 
+@pytest.fixture(scope="module")
+def bench(request):
+    """The benchmark script named by the test module's ``BENCHMARK`` (e.g. ``"train_throughput"``)
+    as a module; it imports its helpers as siblings, as when run as a script."""
+    import importlib
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        yield importlib.import_module(f"benchmarks.{request.module.BENCHMARK}")
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+
+
 @pytest.fixture(scope="session")
 def fast_config() -> TrainConfig:
     """:data:`FAST`: the small φ_DCN config of the trainer's plumbing tests."""

@@ -2,7 +2,6 @@
 arguments, the budget rounding, the device_put_replicated shim, and (slow) both
 implementations end to end on Brax's trivial env."""
 
-import importlib
 import json
 import subprocess
 import sys
@@ -17,13 +16,7 @@ from dcnjax.config import PRESETS, replace
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def bench():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        yield importlib.import_module("benchmarks.brax_ppo_parity")
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+BENCHMARK = "brax_ppo_parity"  # the module the `bench` fixture (conftest.py) imports
 
 
 @pytest.mark.parametrize("env", ["halfcheetah", "ant", "humanoid"])

@@ -1,7 +1,6 @@
 """benchmarks/train_throughput.py's configs: the shared base and each --ablations string of
 config flags (no program is compiled here)."""
 
-import importlib
 import sys
 from pathlib import Path
 
@@ -13,14 +12,7 @@ from dcnjax.config import PRESETS, replace
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def bench():
-    """The benchmark module; it imports its helpers as siblings, as when run as a script."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        yield importlib.import_module("benchmarks.train_throughput")
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+BENCHMARK = "train_throughput"  # the module the `bench` fixture (conftest.py) imports
 
 
 def test_the_base_config_has_the_benchmarks_env_and_budget(bench):
