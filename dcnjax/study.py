@@ -223,7 +223,7 @@ def write_summary(out: Path, args: StudyArgs, seeds: list[int], records: list[di
         + (f"Final return: the last evaluation, after the last update: {cfg.eval_envs} fresh environments play one "
            f"episode (up to {cfg.episode_length} steps) with the deterministic policy, undelayed reward.  \n"
            if cfg.eval_envs else "No evaluation (--eval-envs 0): only the training episodes' return is known.  \n")
-        + f"Cells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
+        + "Cells: statistic over seeds [95% percentile-bootstrap CI].\n\n"
         + table
         + f"\n## Training episodes\n\n{tables.TRAINING_RETURN_NOTE}\n\n" + training
         + f"\n## Shaping diagnostics\n\n{tables.DIAGNOSTICS_NOTE}\n\n" + diagnostics,

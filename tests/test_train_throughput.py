@@ -1,16 +1,10 @@
 """benchmarks/train_throughput.py's configs: the shared base and each --ablations string of
 config flags (no program is compiled here)."""
 
-import sys
-from pathlib import Path
-
 import pytest
 
 from dcnjax import cli
 from dcnjax.config import PRESETS, replace
-
-ROOT = Path(__file__).resolve().parents[1]
-
 
 BENCHMARK = "train_throughput"  # the module the `bench` fixture (conftest.py) imports
 
