@@ -55,7 +55,8 @@ def plot_curves(records: list[dict], path: Path) -> None:
             _band(ax, runs[0]["env_steps"], [r["true_returns"] for r in runs], linewidth=0.8,
                   color=evaluated.get_color() if evaluated else None,
                   label=f"{name}, training episodes", alpha=0.7)
-        ax.set_title(f"{env} (delayed reward)")
+        delay = next((r["config"]["delay"] for r in records if r["env"] == env and "config" in r), None)
+        ax.set_title(f"{env}" + ("" if delay is None else " (undelayed)" if delay == 1 else f" (reward delayed {delay} steps)"))
         ax.set_xlabel("environment steps")
         ax.set_ylabel("true episode return")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
