@@ -13,7 +13,7 @@ from dcnjax.records import write_atomic
 from dcnjax.tables import METHOD_NAMES, _grouped
 
 
-def _band(ax, x, y, **style):
+def _band(ax, x, y, band_alpha: float = 0.25, **style):
     """Mean over seeds (rows of ``y``) and its 95% bootstrap band, from the first point at which
     every seed has a value; returns the line, or None if there is no such point."""
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
@@ -24,7 +24,7 @@ def _band(ax, x, y, **style):
     x, y = x[start:], y[:, start:]
     est = stats.bootstrap(y, "mean", resamples=1000)
     (line,) = ax.plot(x, est.value, marker="o" if len(x) < 20 else None, **style)
-    ax.fill_between(x, est.low, est.high, alpha=0.25 if style.get("linewidth", 1.5) > 1 else 0.08, color=line.get_color())
+    ax.fill_between(x, est.low, est.high, alpha=band_alpha, color=line.get_color())
     return line
 
 
@@ -52,7 +52,7 @@ def plot_curves(records: list[dict], path: Path) -> None:
             if runs[0].get("eval_returns"):
                 evaluated = _band(ax, runs[0]["eval_env_steps"], [r["eval_returns"] for r in runs],
                                   label=f"{name}, evaluation", linewidth=2.0)
-            _band(ax, runs[0]["env_steps"], [r["true_returns"] for r in runs], linewidth=0.8,
+            _band(ax, runs[0]["env_steps"], [r["true_returns"] for r in runs], band_alpha=0.08, linewidth=0.8,
                   color=evaluated.get_color() if evaluated else None,
                   label=f"{name}, training episodes", alpha=0.7)
         delay = next((r["config"]["delay"] for r in records if r["env"] == env and "config" in r), None)

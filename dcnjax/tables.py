@@ -8,7 +8,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from dcnjax import diagnostics, stats
+from dcnjax import diagnostics, evaluation, stats
 
 #: Display names of the methods, in table order.
 METHOD_NAMES: dict[str, str] = {"none": "PPO", "gcn": "φ_GCN", "dcn": "φ_DCN"}
@@ -40,8 +40,6 @@ def evaluations(metrics: dict[str, np.ndarray], config) -> dict[str, list[float]
     ``config`` (a :class:`~dcnjax.config.TrainConfig`): ``eval_returns`` (mean over the eval
     envs), ``eval_returns_std`` and ``eval_env_steps`` (the env steps trained before each);
     empty lists without evaluation (``eval_envs=0``)."""
-    from dcnjax import evaluation
-
     n = len(metrics["iteration"])
     due = np.asarray(evaluation.schedule(np.arange(n), warmup=config.warmup_batches, num_iterations=n,
                                          every=config.evaluation_period)) & (config.eval_envs > 0)
