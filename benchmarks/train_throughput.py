@@ -16,8 +16,11 @@ median of those (the programs' times vary by a few percent from call to call). W
 splits its device time by stage of the iteration (:data:`dcnjax.trainer.STAGES`, see
 :mod:`device_profile`, this folder's ``device_profile.py``), with the operations that took most. With ``--physics``, the bare
 environment (the same envs stepped as often, random actions, no learning) is timed for one
-seed and vmapped seeds too: the gain from vmapping that the physics alone allows. Prints the
-tables and appends them to benchmarks/RESULTS.md.
+seed and vmapped seeds too: the gain from vmapping that the physics alone allows. With
+``--shared``, a study's four runs of one env (PPO, φ_GCN, φ_DCN and undelayed PPO, ``--seeds``
+each) side by side in one program (:mod:`dcnjax.arms`) against the four programs of
+``--seeds`` vmapped seeds the study would otherwise run one after another. Prints the tables
+and appends them to benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import numpy as np
 import tyro
 from recording import record_benchmark
 
-from dcnjax import cli, compilation, devices, envs, provenance, trainer
+from dcnjax import arms, cli, compilation, devices, envs, provenance, trainer
 from dcnjax import config as config_lib
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -74,6 +77,9 @@ class Args:
     physics: bool = False
     """Also time the bare environment (its step in a scan, random actions, no learning) for one
     seed's envs and for the vmapped seeds': the seed-vmapping gain the physics alone allows."""
+    shared: bool = False
+    """Also time a study's four runs (PPO, φ_GCN, φ_DCN, undelayed PPO; --seeds each) in one
+    shared program (dcnjax.arms) against four programs of --seeds vmapped seeds."""
     record: bool = True
     """Append the table to benchmarks/RESULTS.md."""
     config: Annotated[config_lib.TrainConfig, cli.FLAT] = config_lib.PRESETS["cpu"]
@@ -91,6 +97,24 @@ def lower_for_seeds(fn, seeds: int) -> jax.stages.Lowered:
 
 def lower(cfg: config_lib.TrainConfig, seeds: int, mesh=None):
     return lower_for_seeds(trainer.make_train(cfg, mesh=mesh), seeds)
+
+
+def study_runs(base: config_lib.TrainConfig) -> list[config_lib.TrainConfig]:
+    """A study's runs of one env: PPO, φ_GCN, φ_DCN (at ``base``'s delay) and undelayed PPO."""
+    return [base.with_method(m) for m in ("none", "gcn", "dcn")] + [config_lib.replace(base, method="none", delay=1)]
+
+
+def shared_inputs(configs: list[config_lib.TrainConfig], seeds: int) -> tuple:
+    """The keys and arms of ``configs``' runs, ``seeds`` each, in one shared program."""
+    template = arms.template(configs)
+    return (trainer.seed_keys(list(range(seeds)) * len(configs)),
+            arms.stack([arms.arm_of(c, template) for c in configs for _ in range(seeds)]))
+
+
+def lower_shared(configs: list[config_lib.TrainConfig], seeds: int) -> jax.stages.Lowered:
+    """``configs``' runs, ``seeds`` each, vmapped in one program built from their template."""
+    train = trainer.make_train(arms.template(configs), operators=arms.operators(configs))
+    return jax.jit(jax.vmap(train)).lower(*shared_inputs(configs, seeds))
 
 
 def lower_physics(cfg: config_lib.TrainConfig, seeds: int):
@@ -113,16 +137,17 @@ def lower_physics(cfg: config_lib.TrainConfig, seeds: int):
     return lower_for_seeds(run, seeds)
 
 
-def measure(steps: int, seeds: int, program: compilation.Compiled, repeats: int) -> dict:
-    """Time ``program`` (``steps`` env steps a seed): a first call, then the median of ``repeats``."""
-    keys = program_keys(seeds)
+def measure(steps: int, seeds: int, program: compilation.Compiled, repeats: int, inputs: tuple | None = None) -> dict:
+    """Time ``program`` (``steps`` env steps a run, ``seeds`` runs; called on ``inputs``,
+    default the seeds' keys): a first call, then the median of ``repeats``."""
+    inputs = inputs or (program_keys(seeds),)
     t0 = time.perf_counter()
-    jax.block_until_ready(program.executable(keys))  # the first call also pays one-time costs
+    jax.block_until_ready(program.executable(*inputs))  # the first call also pays one-time costs
     first_s = time.perf_counter() - t0
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(program.executable(keys))
+        jax.block_until_ready(program.executable(*inputs))
         times.append(time.perf_counter() - t0)
     run_s = float(np.median(times))
     return {
@@ -208,10 +233,20 @@ def main(args: Args) -> None:
     if args.physics:
         physics_runs = {"physics only": (base, 1), physics_vmapped: (base, args.seeds)}
         lowering.update({name: functools.partial(lower_physics, *run) for name, run in physics_runs.items()})
+    shared_runs, shared_name = {}, f"none + gcn + dcn + none undelayed, {args.seeds} seeds each, one program"
+    separate = {m: f"{m}, {args.seeds} seeds vmapped" for m in ("none", "gcn", "dcn")}
+    if args.shared:
+        if base.delay == 1:
+            raise cli.fail("--shared compares delayed runs with an undelayed one: needs --delay > 1")
+        shared_runs = {shared_name: (base, len(study_runs(base)) * args.seeds)}
+        shared_runs.update({separate[m]: (base.with_method(m), args.seeds) for m in ("none", "gcn")})
+        lowering[shared_name] = functools.partial(lower_shared, study_runs(base), args.seeds)
+        lowering.update({separate[m]: functools.partial(lower, base.with_method(m), args.seeds) for m in ("none", "gcn")})
     programs = compilation.compile_all(lowering)
     rows = {}
-    for name, (cfg, seeds) in {**runs, **physics_runs}.items():
-        rows[name] = measure(cfg.num_iterations * cfg.batch_size, seeds, programs[name], args.repeats)
+    for name, (cfg, seeds) in {**runs, **physics_runs, **shared_runs}.items():
+        inputs = shared_inputs(study_runs(base), args.seeds) if name == shared_name else None
+        rows[name] = measure(cfg.num_iterations * cfg.batch_size, seeds, programs[name], args.repeats, inputs)
         print(name, rows[name], flush=True)
     vmapped = rows[vmapped_name]
 
@@ -246,6 +281,13 @@ def main(args: Args) -> None:
                      f"{args.seeds} sequential runs: **{physics_gain:.2f}×**; the physics takes "
                      f"{rows['physics only']['run_s'] / rows['dcn']['run_s']:.0%} of a one-seed dcn run's time and "
                      f"{rows[physics_vmapped]['run_s'] / vmapped['run_s']:.0%} of the vmapped run's")
+    if args.shared:
+        # The study's runs one program after another: PPO's program twice (delayed, undelayed).
+        apart_s = 2 * rows[separate["none"]]["run_s"] + rows[separate["gcn"]]["run_s"] + rows[separate["dcn"]]["run_s"]
+        lines.append(f"\nPPO, φ_GCN, φ_DCN and undelayed PPO ({args.seeds} seeds each) in one shared program over "
+                     f"their four programs of {args.seeds} vmapped seeds run one after another (time ratio): "
+                     f"**{apart_s / rows[shared_name]['run_s']:.2f}×** ({apart_s:.2f} s against "
+                     f"{rows[shared_name]['run_s']:.2f} s)")
     if args.devices > 1:
         efficiency = rows[parallel_name]["steps_per_s"] / (args.devices * rows["dcn"]["steps_per_s"])
         lines.append(f"\nscaling efficiency on {args.devices} devices (steps/s over {args.devices} × one device's): **{efficiency:.2f}**")

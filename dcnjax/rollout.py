@@ -28,6 +28,7 @@ class Rollout:
     raw_action: jax.Array  # pre-tanh action, what the log-probability is of
     log_prob: jax.Array
     reward: jax.Array  # the (delayed) reward the env pays, before normalisation
+    true_reward: jax.Array  # the undelayed reward of the same step (info['true_reward'])
     terminated: jax.Array
     done: jax.Array  # terminated or truncated
 
@@ -93,6 +94,7 @@ def collect(
             raw_action=act.raw_action,
             log_prob=act.log_prob,
             reward=next_state.reward,
+            true_reward=next_state.info["true_reward"],
             terminated=done * (1 - truncated),
             done=done,
         )

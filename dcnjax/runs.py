@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dcnjax import arms as arms_lib
 from dcnjax import checkpoint, compilation, health, trainer
 from dcnjax.config import TrainConfig
 
@@ -34,6 +35,11 @@ class ResumableRun:
     ``progress`` is the trainer's per-iteration host callback; ``env`` replaces the config's
     environment (as in :func:`~dcnjax.trainer.make_trainer`); ``meta`` is stored with every
     checkpoint (e.g. the run's identity).
+
+    Runs of several methods share the program when ``config`` is their
+    :func:`~dcnjax.arms.template`: ``arms`` then holds one :class:`~dcnjax.arms.Arm` per entry
+    of ``seeds`` (a seed may repeat, once per method), and ``operators`` the shaping operators
+    they use. Default: every run is ``config``'s own method.
     """
 
     def __init__(
@@ -46,11 +52,17 @@ class ResumableRun:
         progress: Callable | None = None,
         env=None,
         meta: dict | None = None,
+        arms: Sequence[arms_lib.Arm] | None = None,
+        operators: tuple[str, ...] | None = None,
     ):
         if not (isinstance(every, int) and every >= 1):
             raise ValueError(f"checkpoint interval must be an integer >= 1, got {every!r}")
         self.config, self.seeds = config, list(seeds)
-        self.trainer = trainer.make_trainer(config, env=env, progress=progress)
+        arms = list(arms) if arms is not None else [arms_lib.arm_of(config)] * len(self.seeds)
+        if len(arms) != len(self.seeds):
+            raise ValueError(f"arms must hold one Arm per seed: {len(arms)} arms for {len(self.seeds)} seeds")
+        self.arms = arms_lib.stack(arms)
+        self.trainer = trainer.make_trainer(config, env=env, progress=progress, operators=operators)
         self.length = min(every, self.trainer.num_iterations)
         self.checkpointer = checkpoint.Checkpointer(directory)
         self.meta = dict(meta or {})
@@ -61,13 +73,13 @@ class ResumableRun:
 
     def template(self) -> Any:
         """The (vmapped) training state's structure, shapes and dtypes."""
-        return jax.eval_shape(self._init, self.keys)
+        return jax.eval_shape(self._init, self.keys, self.arms)
 
     def lower(self) -> dict[str, Any]:
         """The two programs, lowered (for :func:`dcnjax.compilation.compile_all`)."""
         template = self.template()
         return {
-            "init": lambda: self._init.lower(self.keys),
+            "init": lambda: self._init.lower(self.keys, self.arms),
             "run": lambda: self._run.lower(template, jax.ShapeDtypeStruct((), jnp.int32), self.length),
         }
 
@@ -87,7 +99,7 @@ class ResumableRun:
             state, history, saved = self.checkpointer.restore(self.template())
             done, run_s = saved["step"], saved.get("run_s", 0.0)
         else:
-            state, history, done, run_s = init(self.keys), {}, 0, 0.0
+            state, history, done, run_s = init(self.keys, self.arms), {}, 0, 0.0
         while done < total:
             t0 = time.perf_counter()
             state, metrics = run(state, jnp.asarray(done, jnp.int32))

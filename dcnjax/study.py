@@ -1,11 +1,14 @@
 """The delayed-reward study behind ``experiments/mujoco_delayed.py``: every (env, method) of a
-list, all seeds of each in one vmapped program, resumable, written to one folder.
+list (and, with ``undelayed_ppo``, plain PPO on the undelayed reward), all seeds in vmapped
+programs, resumable, written to one folder.
 
 :func:`main` validates every run's config, prepares (or, with ``resume``, checks) the output
-folder, compiles all programs in parallel threads (:mod:`dcnjax.compilation`), trains each
-(env, method) in checkpointed chunks (:class:`dcnjax.runs.ResumableRun`) with a progress bar
-(:class:`Progress`), appends one record per seed to ``results.jsonl`` (:func:`run_records`) and
-ends with ``table.md``, ``curves.png`` and ``diagnostics.png``.
+folder, groups each env's runs into shared programs (:mod:`dcnjax.arms`: its methods and seeds
+side by side in one vmapped program; with ``share_programs`` off, one program per (env,
+method)), compiles all programs in parallel threads (:mod:`dcnjax.compilation`), trains each in
+checkpointed chunks (:class:`dcnjax.runs.ResumableRun`) with a progress bar (:class:`Progress`),
+appends one record per run and seed to ``results.jsonl`` (:func:`run_records`) and ends with
+``table.md``, ``curves.png`` and ``diagnostics.png``.
 """
 
 from __future__ import annotations
@@ -21,9 +24,12 @@ from typing import Annotated
 import numpy as np
 from tqdm import tqdm
 
-from dcnjax import compilation, health, provenance, records as records_lib, report, runs, tables
+from dcnjax import arms, compilation, health, provenance, published, records as records_lib, report, runs, tables
 from dcnjax.cli import FLAT, fail
 from dcnjax.config import PRESETS, Method, TrainConfig, replace
+
+#: A run of the study: (env, method, delay).
+RunKey = tuple[str, str, int]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +44,12 @@ class StudyArgs:
     """Number of seeds per (env, method), trained together in one vmapped program."""
     seed_start: int = 100
     """First evaluation seed (seeds below 100 are for development and tuning)."""
+    undelayed_ppo: bool = False
+    """Also train plain PPO on the undelayed reward (delay 1): how much of the delay's damage
+    shaping recovers (the table's recovery share)."""
+    share_programs: bool = True
+    """Train an env's runs that differ only in method, δ or an undelayed reward side by side in
+    one vmapped program (dcnjax.arms); off: one program per (env, method)."""
     preset: str = "cpu"
     """Hyper-parameter preset: cpu (laptop, minutes), brax (one GPU, MJX-parallel), paper (seed
     Table 1), control (the corridor positive control). The flags below override it."""
@@ -61,9 +73,26 @@ class StudyArgs:
         flags = {k: v for k, v in dataclasses.asdict(self).items() if k not in ignored}
         return json.loads(json.dumps(flags))
 
-    def run_config(self, env: str, method: Method) -> TrainConfig:
-        """The config of one run of the study."""
-        return replace(self.config, env=env, method=method)
+    def run_config(self, env: str, method: Method, delay: int | None = None) -> TrainConfig:
+        """The config of one run of the study (``delay``: another than the study's)."""
+        return replace(self.config, env=env, method=method, **({} if delay is None else {"delay": delay}))
+
+    def run_keys(self) -> list[RunKey]:
+        """The study's runs: each env's methods at the study's delay, then its undelayed PPO."""
+        delay = self.config.delay
+        extra = [("none", 1)] if self.undelayed_ppo else []
+        return [(e, m, d) for e in self.envs for m, d in [(m, delay) for m in self.methods] + extra]
+
+
+def run_label(key: RunKey, delay: int) -> str:
+    """A run's name in the progress bar and the log: ``hopper/φ_DCN``, ``hopper/PPO · delay=1``."""
+    env, method, run_delay = key
+    return f"{env}/{tables.METHOD_NAMES[method]}" + ("" if run_delay == delay else f"{tables.ARM_SEPARATOR}delay={run_delay}")
+
+
+def program_name(keys: list[RunKey], delay: int) -> str:
+    """A shared program's name (its checkpoint folder): ``hopper-none+gcn+dcn+none_delay1``."""
+    return keys[0][0] + "-" + "+".join(m + ("" if d == delay else f"_delay{d}") for _, m, d in keys)
 
 
 #: Shaping diagnostics shown in the progress bar (the last iteration's, of one seed), by label.
@@ -134,7 +163,8 @@ def run_seeds(cfg: TrainConfig, run: runs.ResumableRun, programs: dict, tracker:
 def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict, provenance_info: dict) -> list[dict]:
     """One JSON record per seed of a finished run: identity, final return (the last
     evaluation) and training-episode return, diagnostics, the evaluations and training
-    curves, every metric, timings, the config and where it ran."""
+    curves, every metric, timings (of the whole program, which ``timing["program"]`` names when
+    runs of several methods shared it), the config and where it ran."""
     batch = []
     kept_apart = ("true_return", "delayed_return", "env_steps", "eval_return", "eval_return_std")
     for i, seed in enumerate(seeds):
@@ -179,7 +209,7 @@ def prepare_out(args: StudyArgs, seeds: list[int]) -> Path:
     return out
 
 
-def check_flags(args: StudyArgs) -> dict[tuple[str, str], TrainConfig]:
+def check_flags(args: StudyArgs) -> dict[RunKey, TrainConfig]:
     """Every run's config, or a one-line error for the first bad flag (before anything compiles)."""
     for name in ("seeds", "checkpoint_every"):
         if getattr(args, name) < 1:
@@ -193,19 +223,32 @@ def check_flags(args: StudyArgs) -> dict[tuple[str, str], TrainConfig]:
             raise fail(f"--{name} needs at least one value")
         if len(set(getattr(args, name))) < len(getattr(args, name)):
             raise fail(f"--{name} lists a value twice: {' '.join(getattr(args, name))}")
+    if args.undelayed_ppo and args.config.delay == 1:
+        raise fail("--undelayed-ppo adds plain PPO at delay 1, which --delay 1 already trains: drop one of them")
     try:
-        return {(e, m): args.run_config(e, m) for e in args.envs for m in args.methods}
+        return {key: args.run_config(*key) for key in args.run_keys()}
     except ValueError as e:
         raise fail(str(e)) from None
+
+
+def programs_of(args: StudyArgs, configs: dict[RunKey, TrainConfig]) -> list[list[RunKey]]:
+    """The study's runs by compiled program: each env's shareable runs together
+    (:func:`dcnjax.arms.groups`), or one program per run without ``share_programs``."""
+    if not args.share_programs:
+        return [[key] for key in configs]
+    return [group for env in args.envs for group in arms.groups({k: c for k, c in configs.items() if k[0] == env})]
 
 
 def write_summary(out: Path, args: StudyArgs, seeds: list[int], records: list[dict], info: dict, command: str) -> None:
     """``table.md`` and the figures (:func:`dcnjax.report.write`); prints the tables."""
     cfg = args.config
+    # The seed's Table 3 (delay 20 MuJoCo) beside ours, where every env is one of its tasks.
+    beside = "seed_table3" if cfg.delay > 1 and set(args.envs) <= set(published.SEED_TABLE3) else None
     report.write(
         out, records, title=f"Delayed-reward MuJoCo (delay {cfg.delay}): return of the final policy",
         header=f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
         f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \n" + final_return_note(cfg),
+        published=beside,
     )
 
 
@@ -226,36 +269,49 @@ def main(args: StudyArgs) -> Path:
     command = provenance.command_line()
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
     records = records_lib.read_records(out / "results.jsonl") if (out / "results.jsonl").exists() else []
-    finished = {(r["env"], r["method"]) for r in records}
+    finished = {(r["env"], r["method"], r["config"]["delay"]) for r in records}
     todo = {key: cfg for key, cfg in configs.items() if key not in finished}
     if finished:
         print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")
-    labels = {key: f"{key[0]}/{tables.METHOD_NAMES[key[1]]}" for key in todo}
-    trackers = {key: Progress(cfg.num_iterations, len(seeds), cfg.batch_size, labels[key], args.progress)
-                for key, cfg in todo.items()}
-    resumable = {key: runs.ResumableRun(cfg, seeds, out / "checkpoints" / f"{key[0]}-{key[1]}", args.checkpoint_every,
-                                        progress=trackers[key], meta={"env": key[0], "method": key[1]})
-                 for key, cfg in todo.items()}
-    workers = args.compile_workers or compilation.default_workers(2 * len(todo))
+    delay = args.config.delay
+    programs = {program_name(keys, delay): keys for keys in programs_of(args, todo)}
+    templates = {name: arms.template([todo[k] for k in keys]) for name, keys in programs.items()}
+    labels = {name: " + ".join(run_label(k, delay) for k in keys) for name, keys in programs.items()}
+    trackers = {name: Progress(templates[name].num_iterations, len(seeds) * len(keys), templates[name].batch_size,
+                               labels[name], args.progress) for name, keys in programs.items()}
+    resumable = {
+        name: runs.ResumableRun(
+            templates[name], seeds * len(keys), out / "checkpoints" / name, args.checkpoint_every,
+            progress=trackers[name], meta={"program": name},
+            arms=[arms.arm_of(todo[k], templates[name]) for k in keys for _ in seeds],
+            operators=arms.operators([todo[k] for k in keys]),
+        )
+        for name, keys in programs.items()
+    }
+    workers = args.compile_workers or compilation.default_workers(2 * len(programs))
     try:
-        print(f"compiling {2 * len(todo)} programs on {workers} threads ...", flush=True)
+        print(f"compiling {2 * len(programs)} programs for {len(todo)} runs on {workers} threads ...", flush=True)
         t0 = time.perf_counter()
         compiled = compilation.compile_all(
-            {(key, part): lower for key, run in resumable.items() for part, lower in run.lower().items()}, workers
+            {(name, part): lower for name, run in resumable.items() for part, lower in run.lower().items()}, workers
         )
         print(f"compiled in {time.perf_counter() - t0:.1f} s", flush=True)
-        for key, cfg in todo.items():
-            label = labels[key]
-            programs = {part: compiled[key, part] for part in ("init", "run")}
+        for name, keys in programs.items():
+            label = labels[name]
+            parts = {part: compiled[name, part] for part in ("init", "run")}
             try:
-                metrics, timing = run_seeds(cfg, resumable[key], programs, trackers[key])
+                metrics, timing = run_seeds(templates[name], resumable[name], parts, trackers[name])
             except health.NumericalError as e:
                 raise fail(f"{label}: {e}; the newest checkpoint under {out / 'checkpoints'} is intact") from None
             skipped = int(metrics["skipped_updates"][:, -1].sum())
             print(f"{label}: lower {timing['lower_s']:.1f} s, compile {timing['compile_s']:.1f} s, run {timing['run_s']:.1f} s, "
                   f"{timing['steps_per_s']:,.0f} env steps/s, program memory {timing['program_bytes'] / 2**30:.2f} GiB"
                   + (f", {skipped} skipped update(s)" if skipped else ""))
-            batch = run_records(cfg, seeds, metrics, timing, {"command": command, **info})
+            timing.update(program=name, program_runs=len(keys) * len(seeds))
+            batch = []
+            for i, key in enumerate(keys):  # the program's rows: run-major, seeds within
+                rows = {k: v[i * len(seeds):(i + 1) * len(seeds)] for k, v in metrics.items()}
+                batch += run_records(todo[key], seeds, rows, timing, {"command": command, **info})
             if not np.isfinite([r["final_train_return"] for r in batch]).all():
                 print(f"warning: {label}: some seed finished no training episode; raise --total-steps or lower --episode-length")
             records_lib.append_records(out / "results.jsonl", batch)

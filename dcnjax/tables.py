@@ -33,12 +33,26 @@ def label_arms(records: list[dict], reference: list[dict] | None = None) -> list
     config of its env and method among ``reference`` (default: ``records``), e.g.
     ``"PPO · delay=1"`` or ``"φ_DCN · shaping.pagerank.mu=0.1"``. Records of one study with
     one config per (env, method) keep the plain method names; runs of other settings merged
-    into it (an undelayed baseline, ablations) are told apart by what they changed."""
+    into it (an undelayed baseline, ablations) are told apart by what they changed.
+
+    Where two configs of an env and method have as many runs (10 seeds of delayed PPO, 10 of
+    undelayed PPO), the main one is the config more of the env's other runs agree with outside
+    the shaping settings (the delay of φ_GCN's and φ_DCN's runs), then the first."""
     settings = lambda r: flatten(json.loads(json.dumps(r["config"])))  # as JSON: records read back or not
-    configs = defaultdict(Counter)
-    for r in reference if reference is not None else records:
+    reference = reference if reference is not None else records
+    configs, by_env = defaultdict(Counter), defaultdict(list)
+    for r in reference:
         configs[(r["env"], r["method"])][json.dumps(settings(r), sort_keys=True)] += 1
-    modal = {key: json.loads(counts.most_common(1)[0][0]) for key, counts in configs.items()}
+        by_env[r["env"]].append(settings(r))
+
+    def main_config(env: str, counts: Counter) -> dict:
+        top = max(counts.values())
+        tied = [json.loads(c) for c, n in counts.items() if n == top]
+        agree = lambda cfg: sum(all(other.get(k) == v for k, v in cfg.items() if not k.startswith("shaping"))
+                                for other in by_env[env])
+        return max(tied, key=agree)  # the first of the most agreed with
+
+    modal = {key: main_config(key[0], counts) for key, counts in configs.items()}
     out = []
     for r in records:
         ref, mine = modal.get((r["env"], r["method"]), {}), settings(r)

@@ -27,7 +27,10 @@ these stages, in Algorithm 1's order (docs/method.md §11):
 With ``unrolls_per_batch`` > 1 the rollout collects that many consecutive unrolls per env,
 and stages 2–7 see them side by side as separate GAE segments (Brax's PPO batch).
 
-Plain PPO (``config.shaping is None``) skips stages 2–5 and the mix. The whole run is one
+Plain PPO (``config.shaping is None``) skips stages 2–5 and the mix. Runs of several methods
+can share one program (:mod:`dcnjax.arms`): the state holds each run's :class:`~dcnjax.arms.Arm`
+(plain PPO or not, operator, δ, which reward it learns from), read where those settings act.
+The whole run is one
 ``lax.scan`` under one ``jax.jit``; ``jax.vmap(train)`` over keys trains several seeds in one
 program. Per-iteration metrics (:data:`METRIC_NAMES`, the shaping diagnostics of
 :data:`dcnjax.diagnostics.NAMES` among them) are returned and, with a ``progress`` callback,
@@ -52,6 +55,7 @@ environment brings its own).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, Callable, NamedTuple
 
@@ -61,6 +65,7 @@ import optax
 from brax.training.acme import running_statistics, specs
 from flax import struct
 
+from dcnjax import arms as arms_lib
 from dcnjax import devices as devices_lib
 from dcnjax import diagnostics, evaluation, health, ppo
 from dcnjax import envs as dcn_envs
@@ -106,9 +111,9 @@ STAGES: tuple[str, ...] = (
 class Trainer(NamedTuple):
     """A training run in parts (see :func:`make_trainer`)."""
 
-    init: Callable[[jax.Array], "TrainState"]
+    init: Callable[..., "TrainState"]  # init(key, arm=None)
     run: Callable[["TrainState", jax.Array, int], tuple["TrainState", Metrics]]
-    train: Callable[[jax.Array], tuple["TrainState", Metrics]]
+    train: Callable[..., tuple["TrainState", Metrics]]  # train(key, arm=None)
     num_iterations: int
 
 
@@ -142,6 +147,7 @@ class TrainState:
     last_delayed_return: jax.Array
     skipped_updates: jax.Array  # iterations whose update was discarded (dcnjax.health)
     halted: jax.Array  # set by a bad update under on_nonfinite="stop"
+    arm: arms_lib.Arm  # the run's method settings, as data (dcnjax.arms)
 
 
 class Shaped(NamedTuple):
@@ -210,9 +216,14 @@ def make_trainer(
     collect: Callable[..., tuple[Any, RunningReturns, FinishedEpisodes, Rollout]] = rollout_lib.collect,
     progress: ProgressFn | None = None,
     mesh: jax.sharding.Mesh | None = None,
+    operators: tuple[str, ...] | None = None,
 ) -> Trainer:
-    """Build the run's parts: ``init(key) -> state``, ``run(state, start, length) -> (state,
-    metrics)`` and ``train(key) = run(init(key), 0, num_iterations)``.
+    """Build the run's parts: ``init(key, arm=None) -> state``, ``run(state, start, length) ->
+    (state, metrics)`` and ``train(key, arm=None) = run(init(key, arm), 0, num_iterations)``.
+
+    ``arm`` (:class:`dcnjax.arms.Arm`, default: ``config``'s own) carries the run's method
+    settings as data, so runs of several methods can be vmapped in one program built from
+    their :func:`dcnjax.arms.template`.
 
     ``run`` scans ``length`` (static) iterations numbered ``start, start + 1, …`` (``start`` may
     be traced, and must be unbatched under ``vmap``); those at or past ``num_iterations`` leave
@@ -234,6 +245,9 @@ def make_trainer(
       mesh: optional one-axis (``"envs"``) device mesh to split the environments over
         (data parallelism, see :mod:`dcnjax.devices`); ``num_envs`` and the minibatch size must
         be divisible by its size.
+      operators: the shaping operators the program's runs use (default: the config's); with
+        both ``"dcn"`` and ``"gcn"`` each iteration computes both and each run's
+        :class:`~dcnjax.arms.Arm` picks its own.
 
     ``key`` is a raw ``jax.random.PRNGKey`` (Brax's environments expect that form). The
     returned metrics are arrays of shape ``(num_iterations,)``, one entry per iteration.
@@ -254,6 +268,9 @@ def make_trainer(
     eval_env = evaluation.evaluation_env(base_env, config.eval_envs) if config.eval_envs else None
     shaping = config.shaping
     shaped_critic = shaping is not None and shaping.shaped_critic
+    operators = tuple(operators) if operators is not None else arms_lib.operators([config])
+    if shaping is not None and (not operators or set(operators) - {"dcn", "gcn"}):
+        raise ValueError(f"operators must name 'dcn' and/or 'gcn', got {operators!r}")
     optimizer = ppo.optimizer(
         ppo.learning_rate(config.learning_rate, config.learning_rate_schedule,
                           config.num_updates * config.update_epochs * config.num_minibatches),
@@ -291,7 +308,7 @@ def make_trainer(
             phi_permutation=jax.random.permutation(k_perm, n).astype(jnp.int32),
         )
 
-    def init(key) -> TrainState:
+    def init(key, arm: arms_lib.Arm | None = None) -> TrainState:
         k_env, k_pol, k_val, k_sval, k_graph, k_dcn, key = jax.random.split(key, 7)
         params = actor.init(k_pol, k_val, k_sval)
         normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.float32))
@@ -314,6 +331,7 @@ def make_trainer(
             last_delayed_return=jnp.full((), jnp.nan),
             skipped_updates=jnp.zeros((), jnp.int32),
             halted=jnp.zeros((), jnp.bool_),
+            arm=arm if arm is not None else arms_lib.arm_of(config),
         )
 
     # ---- 1. rollout and the reward PPO learns from ----------------------------------------
@@ -366,13 +384,23 @@ def make_trainer(
 
         return jax.lax.cond((iteration - config.warmup_batches) % shaping.dcn_every == 0, fit, keep, state)
 
-    def shape_batch(state: ShapingState, traj: Rollout, reward, returns, normalizer, iteration) -> Shaped:
+    def graph_operator(state: ShapingState, arm: arms_lib.Arm):
+        """Stage 3: the operator of the run's method (of each method the program's runs use,
+        the run's picked by its arm)."""
+        results = {op: shaping_lib.graph_operator(state.graph, dataclasses.replace(shaping, operator=op),
+                                                  init=state.pagerank_pi) for op in operators}
+        if len(results) == 1:
+            return results[operators[0]]
+        return jax.tree.map(lambda d, g: jnp.where(arm.dcn, d, g), results["dcn"], results["gcn"])
+
+    def shape_batch(state: ShapingState, arm: arms_lib.Arm, traj: Rollout, reward, returns, normalizer,
+                    iteration) -> Shaped:
         """Stages 2–5 on one batch (``reward``: the one PPO learns from, ``returns``: its
         λ-returns, the labels' return-to-go)."""
         with jax.named_scope("graph_sums"):
             state, s, s_next = update_graph(state, traj, reward, returns, normalizer, iteration)
         with jax.named_scope("operator"):
-            operator, pr = shaping_lib.graph_operator(state.graph, shaping, init=state.pagerank_pi)
+            operator, pr = graph_operator(state, arm)
         with jax.named_scope("dcn_fit"):
             state, parts = fit_dcn(state, operator, iteration)
         with jax.named_scope("potentials"):
@@ -385,24 +413,27 @@ def make_trainer(
                 node_phi[nodes], node_phi[next_nodes], config.gamma, traj.terminated > 0
             )
         state = state.replace(pagerank_pi=pr.pi, node_phi=node_phi)
-        converged = pr.residual <= shaping.pagerank.tol if shaping.operator == "dcn" and shaping.pagerank.solver == "power" else True
+        # φ_GCN's "PageRank" is the degree distribution, with residual 0.
+        converged = pr.residual <= shaping.pagerank.tol if shaping.pagerank.solver == "power" else True
         ok = {
             "PageRank residual": health.all_finite(pr) & converged,
             "DCN loss": health.all_finite(parts),
             "DCN parameters": health.all_finite(state.params, state.opt_state),
             "potentials": health.all_finite(node_phi, F),
         }
+        # A plain-PPO run of a shared program ignores the shaping: its health is not the run's.
+        ok = {name: flag | ~arm.shaped for name, flag in ok.items()}
         return Shaped(state=state, F=F, stats=shaping_statistics(shaping, graph, node_phi, nodes, parts, pr), ok=ok)
 
     # ---- 6. advantages ------------------------------------------------------------------
     def gae_of(reward, v, v_next, traj: Rollout, lam):
         return gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, lam)
 
-    def mixed_advantages(advantages, traj: Rollout, reward, F, v_shaped, v_shaped_next):
+    def mixed_advantages(advantages, traj: Rollout, reward, F, v_shaped, v_shaped_next, delta):
         """A_Φ = GAE(r + F), the δ-mix with the environment's A, and the diagnostics of F's
         effect on them."""
         shaped_adv, shaped_targets = gae_of(reward + F, v_shaped, v_shaped_next, traj, config.gae_lambda)
-        advantage = mix_advantages(advantages, shaped_adv, shaping.delta)
+        advantage = mix_advantages(advantages, shaped_adv, delta)
         stats = {
             "shaping_to_reward_std": diagnostics.std_ratio(F, reward),
             "shaping_advantage_share": diagnostics.shaping_advantage_share(
@@ -433,16 +464,18 @@ def make_trainer(
             returns_to_go = targets if shaping.label_lambda == config.gae_lambda else gae_of(
                 reward, v, v_next, traj, shaping.label_lambda
             )[1]
-            shaped = shape_batch(ts.shaping, traj, reward, returns_to_go, normalizer, index)
+            shaped = shape_batch(ts.shaping, ts.arm, traj, reward, returns_to_go, normalizer, index)
             ok.update(shaped.ok)
             # A bad shaping update is discarded whole (graph, DCN, ξ, Φ) and shapes nothing.
             ts, F = accept_shaping(ts, shaped, ok)
-            stats.update(shaped.stats, shaping_mean=jnp.mean(F), shaping_std=jnp.std(F))
+            shaping_stats = {**shaped.stats, "shaping_mean": jnp.mean(F), "shaping_std": jnp.std(F)}
             with jax.named_scope("advantages"):
                 advantage, shaped_targets, advantage_stats = mixed_advantages(
-                    advantages, traj, reward, F, v_shaped, v_shaped_next
+                    advantages, traj, reward, F, v_shaped, v_shaped_next, ts.arm.delta
                 )
-            stats.update(advantage_stats)
+            shaping_stats.update(advantage_stats)
+            # A plain-PPO run of a shared program reports no shaping, as a plain-PPO program.
+            stats.update({k: jnp.where(ts.arm.shaped, v, 0.0) for k, v in shaping_stats.items()})
         batch = to_batch(traj, advantage, targets, shaped_targets)
         with jax.named_scope("ppo_update"):
             params, opt_state, ppo_info = ppo.update(
@@ -522,6 +555,8 @@ def make_trainer(
         ts = ts.replace(key=key)
         with jax.named_scope("rollout"):
             ts, traj, finished = rollout(ts, k_roll)
+            if config.delay != 1:  # an undelayed run of a delayed program learns from the per-step reward
+                traj = traj.replace(reward=jnp.where(ts.arm.undelayed, traj.true_reward, traj.reward))
         with jax.named_scope("reward_normalizer"):
             ts, reward, return_std = learning_reward(ts, traj)
         # Each env's consecutive unrolls side by side: (unroll_length, num_envs · unrolls_per_batch).
@@ -560,7 +595,7 @@ def make_trainer(
 
         return jax.lax.scan(guarded, ts, jnp.asarray(start, jnp.int32) + jnp.arange(length, dtype=jnp.int32))
 
-    def train(key: jax.Array) -> tuple[TrainState, Metrics]:
-        return jax.lax.scan(iteration, init(key), jnp.arange(num_iterations, dtype=jnp.int32))
+    def train(key: jax.Array, arm: arms_lib.Arm | None = None) -> tuple[TrainState, Metrics]:
+        return jax.lax.scan(iteration, init(key, arm), jnp.arange(num_iterations, dtype=jnp.int32))
 
     return Trainer(init=init, run=run, train=train, num_iterations=num_iterations)

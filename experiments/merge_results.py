@@ -58,14 +58,21 @@ def read_inputs(paths: tuple[Path, ...]) -> list[tuple[Path, list[dict]]]:
     return out
 
 
-def program(run: dict) -> tuple:
-    """What a run shares with the other seeds of its compiled program: env, method, settings."""
+def identity(run: dict) -> tuple:
+    """What tells a run's seeds apart from other runs': env, method, settings."""
     return run["env"], run["method"], repr(records.flatten(run["config"]))
+
+
+def program(run: dict) -> tuple:
+    """The compiled program a run shares its time with: the one ``timing["program"]`` names
+    (runs of several methods side by side, :mod:`dcnjax.arms`), else its own seeds'."""
+    named = run.get("timing", {}).get("program")
+    return (run["env"], named) if named else identity(run)
 
 
 def check_unique(runs: list[dict]) -> None:
     """The same run (env, method, seed, settings) twice means an input was given twice."""
-    twice = [k for k, n in Counter((*program(r), r["seed"]) for r in runs).items() if n > 1]
+    twice = [k for k, n in Counter((*identity(r), r["seed"]) for r in runs).items() if n > 1]
     if twice:
         env, method, _, seed = twice[0]
         raise cli.fail(f"the run {env}/{method}/seed {seed} appears twice in the inputs ({len(twice)} such): "

@@ -35,7 +35,8 @@ def test_run_config_and_identity():
         assert cfg == replace(PRESETS["cpu"], env="hopper", delay=5, shaping={"delta": 0.5}, method=method)
     identity = args.identity()
     # What a resume must repeat: the study's flags and the whole config, nested, as JSON.
-    assert set(identity) == {"envs", "methods", "seeds", "seed_start", "preset", "checkpoint_every", "config"}
+    assert set(identity) == {"envs", "methods", "seeds", "seed_start", "undelayed_ppo", "share_programs", "preset",
+                             "checkpoint_every", "config"}
     assert identity["envs"] == ["fast", "hopper"] and identity["config"]["delay"] == 5
     assert identity["config"]["shaping"]["delta"] == 0.5 and identity["config"]["shaping"]["pagerank"]["mu"] == 0.01
     assert json.loads(json.dumps(identity)) == identity
@@ -198,13 +199,13 @@ def run_cli(*args, timeout=900):
 @pytest.mark.slow
 def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path):
     out = tmp_path / "study"
-    proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--out", str(out), "--no-progress")
+    proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--undelayed-ppo", "--out", str(out), "--no-progress")
     assert proc.returncode == 0, proc.stderr[-3000:]
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     head = shutil.which("git") and subprocess.run(
         ["git", "-C", str(ROOT), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True).stdout.strip()
-    assert sorted((r["env"], r["method"], r["seed"]) for r in records) == sorted(
-        ("hopper", m, s) for m in ("none", "gcn", "dcn") for s in (100, 101)
+    assert sorted((r["env"], r["method"], r["config"]["delay"], r["seed"]) for r in records) == sorted(
+        [("hopper", m, 20, s) for m in ("none", "gcn", "dcn") for s in (100, 101)] + [("hopper", "none", 1, 100), ("hopper", "none", 1, 101)]
     )
     for r in records:
         assert r["budget"] == BUDGET and r["env_steps"][-1] == BUDGET
@@ -214,16 +215,19 @@ def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path)
             assert r["config"]["shaping"] is None
         else:
             assert r["config"]["shaping"]["operator"] == r["method"]
-        assert r["config"]["delay"] == 20 and r["config"]["total_steps"] == BUDGET
+        assert r["config"]["total_steps"] == BUDGET
         assert r["timing"]["compile_s"] > 0 and r["timing"]["steps_per_s"] > 0
+        # All four runs (8 with their seeds) trained side by side in one program (dcnjax.arms).
+        assert r["timing"]["program"] == "hopper-none+gcn+dcn+none_delay1" and r["timing"]["program_runs"] == 8
         assert r["versions"]["jax"] and r["device"].startswith("cpu")
         assert not head or r["commit"].split("+")[0] == head  # the source that produced the record
         assert 0 < r["timing"]["program_bytes"] < 2**30
         assert "mujoco_delayed.py" in r["command"]
     table = (out / "table.md").read_text()
-    for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", f"{BUDGET:,}"):
+    for word in ("hopper", "PPO mean", "φ_GCN IQM", "φ_DCN mean", "PPO · delay=1 mean", f"{BUDGET:,}"):
         assert word in table
-    assert table.count("[") >= 6  # a CI for each cell
+    assert table.count("[") >= 8  # a CI for each cell
+    assert "φ_DCN theirs" in table and "φ_DCN recovers" in table  # the seed's Table 3 beside ours
     # The shaping diagnostics: in every record, and a table of them (shaping methods only).
     for r in records:
         assert set(r["diagnostics"]) == set(diagnostics.NAMES)

@@ -1,5 +1,10 @@
-"""benchmarks/train_throughput.py's configs: the shared base and each --ablations string of
-config flags (no program is compiled here)."""
+"""benchmarks/train_throughput.py: its configs (the shared base, each --ablations string of
+config flags) and, end to end on the trivial env, the --shared comparison (slow)."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -52,3 +57,20 @@ def test_ablations_come_from_the_command_line_one_string_each(bench):
     solve, short = (bench.ablation_config(base, a) for a in args.ablations)
     assert solve.shaping.pagerank.solver == "solve" and short.shaping.dcn_steps == 1 and short.shaping.shaped_critic
     assert base.shaping.pagerank.solver == "power" and solve.total_steps == base.total_steps
+
+
+@pytest.mark.slow
+def test_shared_program_is_timed_against_the_four_programs_it_replaces(tmp_path):
+    """--shared end to end on the trivial env: the table holds the shared program's row and the
+    ratio line, and nothing is written to RESULTS.md under --no-record."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "train_throughput.py"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--env", "fast", "--episode-length", "40", "--iterations", "3", "--seeds", "2",
+         "--repeats", "1", "--shared", "--no-evaluation", "--no-record"],
+        capture_output=True, text=True, timeout=900, cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "| none + gcn + dcn + none undelayed, 2 seeds each, one program |" in proc.stdout
+    assert "| gcn, 2 seeds vmapped |" in proc.stdout and "| none, 2 seeds vmapped |" in proc.stdout
+    ratio = re.search(r"in one shared program over their four programs .*?\*\*([0-9.]+)×\*\*", proc.stdout)
+    assert ratio and float(ratio.group(1)) > 0

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dcnjax import rollout, trainer
+from dcnjax import arms, rollout, trainer
 from dcnjax.config import preset, replace
 from dcnjax.rollout import RunningReturns
 
@@ -163,3 +163,30 @@ def test_first_update_starts_from_ratio_one(fast_config):
     cfg = replace(fast_config, method="none", update_epochs=1, num_minibatches=1, learning_rate=1e-12)
     _, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
     np.testing.assert_allclose(m["approx_kl"], 0.0, atol=1e-6)
+
+
+def test_four_methods_in_one_program_train_as_each_in_its_own(fast_config):
+    """dcnjax.arms: plain PPO, φ_GCN, φ_DCN and undelayed PPO vmapped in one program (built from
+    their template, each run reading its Arm) train as each does in its own program; PPO runs
+    report no shaping, and the arms really differ (negative controls)."""
+    configs = [fast_config.with_method("none"), fast_config.with_method("gcn"), fast_config,
+               replace(fast_config, method="none", delay=1)]
+    template = arms.template(configs)
+    assert template.delay == fast_config.delay and template.shaping == configs[1].shaping  # the first shaping run's
+    shared = trainer.make_train(template, operators=arms.operators(configs))
+    keys = trainer.seed_keys([7] * len(configs))
+    state, metrics = jax.jit(jax.vmap(shared))(keys, arms.stack([arms.arm_of(c, template) for c in configs]))
+    metrics = {k: np.asarray(v) for k, v in metrics.items()}
+    row = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
+    for i, cfg in enumerate(configs):
+        own_state, own = jax.jit(trainer.make_train(cfg))(keys[i])
+        for name in trainer.METRIC_NAMES:
+            np.testing.assert_allclose(metrics[name][i], own[name], rtol=1e-4, atol=1e-5, err_msg=f"{cfg.method} {name}")
+        leaves_close(row(state.params, i)["policy"], own_state.params["policy"], rtol=1e-4, atol=1e-6)
+        leaves_close(row(state.params, i)["value"], own_state.params["value"], rtol=1e-4, atol=1e-6)
+    assert np.all(metrics["skipped_updates"] == 0)
+    assert np.abs(metrics["shaping_std"][1:3]).max() > 0 and np.all(metrics["shaping_std"][[0, 3]] == 0)
+    kernel = lambda i: state.params["policy"]["params"]["hidden_0"]["kernel"][i]
+    assert not np.allclose(kernel(0), kernel(3), atol=1e-6)  # the undelayed reward changed the update
+    assert not np.allclose(kernel(1), kernel(2), atol=1e-6)  # so did the operator
+    assert not np.allclose(metrics["reward_mean"][0], metrics["reward_mean"][3])
