@@ -386,12 +386,15 @@ def make_trainer(
 
     def graph_operator(state: ShapingState, arm: arms_lib.Arm):
         """Stage 3: the operator of the run's method (of each method the program's runs use,
-        the run's picked by its arm)."""
+        the run's picked by its arm), its visitation, and the next PageRank's warm start (φ_DCN's
+        ξ, also in a φ_GCN run of a shared program, whose own "PageRank" is the degree walk's)."""
         results = {op: shaping_lib.graph_operator(state.graph, dataclasses.replace(shaping, operator=op),
                                                   init=state.pagerank_pi) for op in operators}
+        warm = results["dcn"][1].pi if "dcn" in results else state.pagerank_pi
         if len(results) == 1:
-            return results[operators[0]]
-        return jax.tree.map(lambda d, g: jnp.where(arm.dcn, d, g), results["dcn"], results["gcn"])
+            return (*results[operators[0]], warm)
+        picked = jax.tree.map(lambda d, g: jnp.where(arm.dcn, d, g), results["dcn"], results["gcn"])
+        return (*picked, warm)
 
     def shape_batch(state: ShapingState, arm: arms_lib.Arm, traj: Rollout, reward, returns, normalizer,
                     iteration) -> Shaped:
@@ -400,7 +403,7 @@ def make_trainer(
         with jax.named_scope("graph_sums"):
             state, s, s_next = update_graph(state, traj, reward, returns, normalizer, iteration)
         with jax.named_scope("operator"):
-            operator, pr = graph_operator(state, arm)
+            operator, pr, warm_start = graph_operator(state, arm)
         with jax.named_scope("dcn_fit"):
             state, parts = fit_dcn(state, operator, iteration)
         with jax.named_scope("potentials"):
@@ -412,7 +415,7 @@ def make_trainer(
             F = shaping.scale * shaping_lib.shaping_reward(
                 node_phi[nodes], node_phi[next_nodes], config.gamma, traj.terminated > 0
             )
-        state = state.replace(pagerank_pi=pr.pi, node_phi=node_phi)
+        state = state.replace(pagerank_pi=warm_start, node_phi=node_phi)
         # φ_GCN's "PageRank" is the degree distribution, with residual 0.
         converged = pr.residual <= shaping.pagerank.tol if shaping.pagerank.solver == "power" else True
         ok = {
