@@ -3,9 +3,8 @@ list (and, with ``undelayed_ppo``, plain PPO on the undelayed reward), all seeds
 programs, resumable, written to one folder.
 
 :func:`main` validates every run's config, prepares (or, with ``resume``, checks) the output
-folder, groups each env's runs into shared programs (:mod:`dcnjax.arms`: its methods and seeds
-side by side in one vmapped program; with ``share_programs`` off, one program per (env,
-method)), compiles all programs in parallel threads (:mod:`dcnjax.compilation`), trains each in
+folder, groups the runs into programs (one per (env, method); with ``share_programs``, each
+env's methods and seeds side by side in one vmapped program, :mod:`dcnjax.arms`), compiles all programs in parallel threads (:mod:`dcnjax.compilation`), trains each in
 checkpointed chunks (:class:`dcnjax.runs.ResumableRun`) with a progress bar (:class:`Progress`),
 appends one record per run and seed to ``results.jsonl`` (:func:`run_records`) and ends with
 ``table.md``, ``curves.png`` and ``diagnostics.png``.
@@ -47,9 +46,10 @@ class StudyArgs:
     undelayed_ppo: bool = False
     """Also train plain PPO on the undelayed reward (delay 1): how much of the delay's damage
     shaping recovers (the table's recovery share)."""
-    share_programs: bool = True
+    share_programs: bool = False
     """Train an env's runs that differ only in method, δ or an undelayed reward side by side in
-    one vmapped program (dcnjax.arms); off: one program per (env, method)."""
+    one vmapped program (dcnjax.arms), for a GPU; off: one program per (env, method), for a CPU,
+    where MJX slows down per env beyond about a hundred envs a program (docs/training.md)."""
     preset: str = "cpu"
     """Hyper-parameter preset: cpu (laptop, minutes), brax (one GPU, MJX-parallel), paper (seed
     Table 1), control (the corridor positive control). The flags below override it."""

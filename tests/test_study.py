@@ -45,6 +45,25 @@ def test_run_config_and_identity():
     assert same.identity() == identity and same != args
 
 
+def test_runs_and_their_programs():
+    """The study's runs (an undelayed PPO after each env's methods) and how they group into
+    programs: one per (env, method) by default, one per env with --share-programs."""
+    args = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--undelayed-ppo"])
+    configs = study.check_flags(args)
+    assert list(configs) == [("fast", "none", 20), ("fast", "gcn", 20), ("fast", "dcn", 20), ("fast", "none", 1),
+                             ("hopper", "none", 20), ("hopper", "gcn", 20), ("hopper", "dcn", 20), ("hopper", "none", 1)]
+    assert configs[("hopper", "none", 1)] == replace(args.run_config("hopper", "none"), delay=1)
+    assert study.programs_of(args, configs) == [[key] for key in configs]
+    shared = study.programs_of(cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--undelayed-ppo", "--share-programs"]),
+                               configs)
+    assert shared == [list(configs)[:4], list(configs)[4:]]
+    assert [study.program_name(keys, 20) for keys in shared] == ["fast-none+gcn+dcn+none_delay1",
+                                                                "hopper-none+gcn+dcn+none_delay1"]
+    assert study.run_label(("hopper", "none", 1), 20) == "hopper/PPO · delay=1"
+    with pytest.raises(SystemExit):  # --undelayed-ppo at --delay 1 would train the same run twice
+        study.check_flags(cli.parse(study.StudyArgs, ["--undelayed-ppo", "--delay", "1"]))
+
+
 def test_run_records_hold_the_nested_config_and_each_seeds_curves(fast_config):
     n = fast_config.num_iterations
     metrics = {name: np.zeros((2, n)) for name in trainer.METRIC_NAMES}
@@ -199,7 +218,8 @@ def run_cli(*args, timeout=900):
 @pytest.mark.slow
 def test_default_run_at_reduced_budget_writes_results_table_and_curves(tmp_path):
     out = tmp_path / "study"
-    proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--undelayed-ppo", "--out", str(out), "--no-progress")
+    proc = run_cli("--total-steps", str(BUDGET), "--seeds", "2", "--undelayed-ppo", "--share-programs", "--out", str(out),
+                   "--no-progress")
     assert proc.returncode == 0, proc.stderr[-3000:]
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     head = shutil.which("git") and subprocess.run(
