@@ -79,12 +79,17 @@ def _quantities(record: dict) -> dict[str, np.ndarray]:
     return out
 
 
+def run_key(record: dict) -> tuple[str, str, int, int]:
+    """What names a study's run and seed: (env, method, delay, seed); the delay tells an
+    undelayed PPO baseline from the study's PPO."""
+    return record["env"], record["method"], record["config"]["delay"], record["seed"]
+
+
 def compare(before: list[dict], after: list[dict], rtol: float = 0.0) -> list[str]:
     """The differences between two studies' records, one line per run or quantity (empty if
-    none): records paired by (env, method, seed); the final return, the diagnostics and every
+    none): records paired by :func:`run_key`; the final return, the diagnostics and every
     per-iteration metric (timings aside) compared exactly, or to ``rtol``; NaNs equal NaNs."""
-    key = lambda r: (r["env"], r["method"], r["seed"])
-    a, b = {key(r): r for r in before}, {key(r): r for r in after}
+    a, b = {run_key(r): r for r in before}, {run_key(r): r for r in after}
     problems = [f"{k}: only in {'before' if k in a else 'after'}" for k in sorted(set(a) ^ set(b))]
     for k in sorted(set(a) & set(b)):
         qa, qb = _quantities(a[k]), _quantities(b[k])

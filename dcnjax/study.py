@@ -269,7 +269,7 @@ def main(args: StudyArgs) -> Path:
     command = provenance.command_line()
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
     records = records_lib.read_records(out / "results.jsonl") if (out / "results.jsonl").exists() else []
-    finished = {(r["env"], r["method"], r["config"]["delay"]) for r in records}
+    finished = {records_lib.run_key(r)[:3] for r in records}
     todo = {key: cfg for key, cfg in configs.items() if key not in finished}
     if finished:
         print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")

@@ -2,7 +2,7 @@
 
     python experiments/compare_runs.py before/results.jsonl after/results.jsonl
 
-Pairs the records by (env, method, seed) and compares the final return, the diagnostics and
+Pairs the records by (env, method, delay, seed) and compares the final return, the diagnostics and
 every per-iteration metric (timings aside) exactly, or to ``--rtol`` if given
 (:func:`dcnjax.records.compare`). Prints one line per differing quantity and a summary; exits
 with status 1 if anything differs. It showed that issue 15's refactor changed no number
@@ -33,7 +33,7 @@ class Args:
 def main(args: Args) -> int:
     before, after = records_lib.read_records(args.before), records_lib.read_records(args.after)
     problems = records_lib.compare(before, after, args.rtol)
-    print("\n".join(problems + [f"{len({(r['env'], r['method'], r['seed']) for r in before})} runs compared: "
+    print("\n".join(problems + [f"{len({records_lib.run_key(r) for r in before})} runs compared: "
                                 + (f"{len(problems)} differences" if problems else
                                    "all bit-identical" if args.rtol == 0 else f"all equal to rtol {args.rtol}")]))
     return 1 if problems else 0

@@ -14,7 +14,7 @@ SCRIPT = ROOT / "experiments" / "compare_runs.py"
 
 
 def record(seed, final_return=1.0):
-    return {"env": "fast", "method": "dcn", "seed": seed, "final_return": final_return, "diagnostics": {},
+    return {"env": "fast", "method": "dcn", "seed": seed, "config": {"delay": 5}, "final_return": final_return, "diagnostics": {},
             "true_returns": [1.0], "delayed_returns": [1.0], "env_steps": [8], "metrics": {"wall_time_s": [seed]}}
 
 
@@ -29,7 +29,7 @@ def test_compare_runs_exits_1_on_a_difference_and_0_without(tmp_path):
     records_lib.append_records(after, [record(1), record(0, final_return=1.0 + 1e-9)])
     differ = compare(before, after)
     assert differ.returncode == 1, differ.stderr[-2000:]
-    assert differ.stdout.splitlines() == ["('fast', 'dcn', 0) final_return: differs", "2 runs compared: 1 differences"]
+    assert differ.stdout.splitlines() == ["('fast', 'dcn', 5, 0) final_return: differs", "2 runs compared: 1 differences"]
     close = compare(before, after, "--rtol", "1e-6")
     assert close.returncode == 0 and close.stdout.strip() == "2 runs compared: all equal to rtol 1e-06"
     same = compare(before, before)

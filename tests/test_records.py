@@ -53,7 +53,8 @@ def test_write_atomic_replaces_the_whole_file(tmp_path):
 
 
 def study_record(seed, method="dcn", **changes):
-    record = {"env": "fast", "method": method, "seed": seed, "final_return": 1.5, "diagnostics": {"label_entropy": 0.5},
+    record = {"env": "fast", "method": method, "seed": seed, "config": {"delay": 5}, "final_return": 1.5,
+              "diagnostics": {"label_entropy": 0.5},
               "true_returns": [float("nan"), 1.0, 2.0], "delayed_returns": [float("nan"), 0.5, 1.0], "env_steps": [8, 16, 24],
               "metrics": {"dcn_loss": [0.0, 0.7, 0.6], "wall_time_s": [0.1, 0.2, 0.3]}}
     return {**record, **changes}
@@ -71,15 +72,18 @@ def test_compare_pairs_runs_and_names_every_quantity_that_differs():
         study_record(3),  # a run the other study does not have
     ]
     assert records_lib.compare(before, after) == [
-        "('fast', 'dcn', 3): only in after",
-        "('fast', 'none', 2): only in before",
-        "('fast', 'dcn', 0) final_return: differs",
-        "('fast', 'dcn', 1) metrics.dcn_loss: differs",
+        "('fast', 'dcn', 5, 3): only in after",
+        "('fast', 'none', 5, 2): only in before",
+        "('fast', 'dcn', 5, 0) final_return: differs",
+        "('fast', 'dcn', 5, 1) metrics.dcn_loss: differs",
     ]
     # To a tolerance the round-off goes; a NaN against a number never does.
-    assert records_lib.compare(before[:2], after[:2], rtol=1e-9) == ["('fast', 'dcn', 1) metrics.dcn_loss: differs"]
+    assert records_lib.compare(before[:2], after[:2], rtol=1e-9) == ["('fast', 'dcn', 5, 1) metrics.dcn_loss: differs"]
     # A quantity one side lacks, and curves of different lengths, are differences too.
     fewer = dict(study_record(0), diagnostics={})
     longer = study_record(0, true_returns=[float("nan"), 1.0, 2.0, 3.0])
-    assert records_lib.compare([study_record(0)], [fewer]) == ["('fast', 'dcn', 0) diagnostics.label_entropy: only in before"]
-    assert records_lib.compare([study_record(0)], [longer]) == ["('fast', 'dcn', 0) true_returns: differs"]
+    assert records_lib.compare([study_record(0)], [fewer]) == ["('fast', 'dcn', 5, 0) diagnostics.label_entropy: only in before"]
+    assert records_lib.compare([study_record(0)], [longer]) == ["('fast', 'dcn', 5, 0) true_returns: differs"]
+    # An undelayed baseline is another run than the study's PPO of the same seed.
+    undelayed = study_record(2, method="none", config={"delay": 1})
+    assert records_lib.compare(before, before + [undelayed]) == ["('fast', 'none', 1, 2): only in after"]
