@@ -3,8 +3,9 @@
 :class:`ActorCritic` is what the trainer (:mod:`dcnjax.trainer`) asks of a policy: fresh
 parameters, an action sampled with its log-probability, the log-probability and entropy of a
 stored action, and the critics' values. :func:`mlp_actor_critic` builds Brax's PPO networks
-(MLPs, a tanh-normal distribution, observations normalised by Brax's running statistics); a
-discrete policy or a CNN plugs into the trainer by building another :class:`ActorCritic`.
+(MLPs, a tanh-normal distribution, observations normalised by Brax's running statistics);
+:func:`cnn_actor_critic` the Nature-CNN actor-critic of PPO on Atari (a shared convolutional
+trunk, a :class:`CategoricalDistribution` over discrete actions, pixels scaled to [0, 1]).
 
 Parameters are a dict ``{"policy", "value", "shaped_value"}``; ``shaped_value`` is the second
 critic that ``ShapingConfig.shaped_critic`` trains on r + F (always built, so every method's
@@ -15,7 +16,11 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+import flax.linen as nn
 import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.training import distribution as brax_distribution
 from brax.training import networks as brax_networks
 from brax.training import types as brax_types
 from brax.training.acme import running_statistics
@@ -110,5 +115,117 @@ def mlp_actor_critic(
 
     def deterministic(params, normalizer, obs):
         return dist.mode(nets.policy_network.apply(normalizer, params["policy"], obs))
+
+    return ActorCritic(init=init, act=act, evaluate=evaluate, values=values, deterministic=deterministic)
+
+
+class _Categorical:
+    """A categorical distribution over the last axis of ``logits`` (Brax's distribution API)."""
+
+    def __init__(self, logits):
+        self.log_p = jax.nn.log_softmax(logits, axis=-1)
+
+    def sample(self, seed):
+        return jax.random.categorical(seed, self.log_p, axis=-1)
+
+    def mode(self):
+        return jnp.argmax(self.log_p, axis=-1)
+
+    def log_prob(self, x):
+        return jnp.take_along_axis(self.log_p, x[..., None].astype(jnp.int32), axis=-1)[..., 0]
+
+    def entropy(self):
+        return -jnp.sum(jnp.exp(self.log_p) * self.log_p, axis=-1)
+
+
+class CategoricalDistribution(brax_distribution.ParametricDistribution):
+    """Discrete actions under Brax's :class:`~brax.training.distribution.ParametricDistribution`
+    API (Brax 0.14 has none): the parameters are ``num_actions`` logits, an action is an integer
+    index, no postprocessing; log π(a) = log softmax(logits)[a], H = −Σ_a π(a) log π(a) (exact,
+    so ``entropy``'s seed is unused)."""
+
+    def __init__(self, num_actions: int):
+        super().__init__(param_size=num_actions, postprocessor=brax_distribution.IdentityPostprocessor(),
+                         event_ndims=0, reparametrizable=False)
+
+    def create_dist(self, parameters):
+        return _Categorical(parameters)
+
+    def log_prob(self, parameters, actions):
+        return self.create_dist(parameters).log_prob(actions)
+
+    def entropy(self, parameters, seed):
+        return self.create_dist(parameters).entropy()
+
+
+class NatureTrunk(nn.Module):
+    """The convolutional trunk of DQN's and PPO's Atari networks (Mnih et al. 2015): 32 8×8 /4,
+    64 4×4 /2, 64 3×3 /1, dense 512, ReLUs; orthogonal initialisation with gain √2, zero biases
+    (the PPO implementations' choice). Input ``(..., stack, 84, 84)`` uint8 frames, as ale-py's
+    ``AtariVectorEnv`` stacks them, scaled to [0, 1]."""
+
+    @nn.compact
+    def __call__(self, frames):
+        init = nn.initializers.orthogonal(np.sqrt(2))
+        x = jnp.moveaxis(jnp.asarray(frames, jnp.float32) / 255.0, -3, -1)  # channels last
+        for features, size, stride in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
+            x = nn.relu(nn.Conv(features, (size, size), strides=(stride, stride), padding="VALID", kernel_init=init)(x))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        return nn.relu(nn.Dense(512, kernel_init=init)(x))
+
+
+class _Head(nn.Module):
+    """A linear head on the trunk's features, orthogonally initialised with ``gain``."""
+
+    outputs: int
+    gain: float
+
+    @nn.compact
+    def __call__(self, features):
+        return nn.Dense(self.outputs, kernel_init=nn.initializers.orthogonal(self.gain))(features)
+
+
+def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int) -> ActorCritic:
+    """PPO's Atari actor-critic (CleanRL's ``ppo_atari``): a :class:`NatureTrunk` shared by a
+    policy head (``num_actions`` logits, gain 0.01) and the critics' heads (gain 1). The trunk
+    lives in ``params["policy"]``; the value loss trains it too, through the critic reading it.
+    ``normalizer`` is ignored (pixels are scaled by 1/255). ``frame_shape``: one observation's,
+    e.g. ``(4, 84, 84)``."""
+    trunk, actor, critic = NatureTrunk(), _Head(num_actions, 0.01), _Head(1, 1.0)
+    dist = CategoricalDistribution(num_actions)
+    frames = jnp.zeros((1, *frame_shape), jnp.uint8)
+
+    def init(k_policy, k_value, k_shaped_value):
+        k_trunk, k_actor = jax.random.split(k_policy)
+        trunk_params = trunk.init(k_trunk, frames)
+        features = trunk.apply(trunk_params, frames)
+        return {
+            "policy": {"trunk": trunk_params, "actor": actor.init(k_actor, features)},
+            "value": critic.init(k_value, features),
+            "shaped_value": critic.init(k_shaped_value, features),
+        }
+
+    def features(params, obs):
+        return trunk.apply(params["policy"]["trunk"], obs)
+
+    def logits(params, obs):
+        return actor.apply(params["policy"]["actor"], features(params, obs))
+
+    def act(params, normalizer, obs, key) -> Action:
+        out = logits(params, obs)
+        a = dist.sample_no_postprocessing(out, key)
+        return Action(action=a, raw_action=a, log_prob=dist.log_prob(out, a))
+
+    def evaluate(params, normalizer, obs, raw_action, key):
+        out = logits(params, obs)
+        return dist.log_prob(out, raw_action), dist.entropy(out, key)
+
+    def values(params, normalizer, obs, shaped: bool):
+        h = features(params, obs)
+        v = critic.apply(params["value"], h)[..., 0]
+        return v, (critic.apply(params["shaped_value"], h)[..., 0] if shaped else v)
+
+    def deterministic(params, normalizer, obs):
+        return dist.mode(logits(params, obs))
 
     return ActorCritic(init=init, act=act, evaluate=evaluate, values=values, deterministic=deterministic)

@@ -1,13 +1,15 @@
-"""The MLP actor-critic (dcnjax.policy.mlp_actor_critic) against a numpy forward pass: shapes,
-the tanh-normal log-probability, the two critics and the observation normaliser."""
+"""The actor-critics of dcnjax.policy against numpy forward passes: the MLP one (shapes, the
+tanh-normal log-probability, the two critics, the observation normaliser), the categorical
+distribution against scipy, and the Nature-CNN one (Atari) with its shared trunk."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.training.acme import running_statistics, specs
+from scipy import special, stats
 
-from dcnjax.policy import NETWORKS, Action, mlp_actor_critic
+from dcnjax.policy import NETWORKS, Action, CategoricalDistribution, cnn_actor_critic, mlp_actor_critic
 
 OBS, ACT, BATCH = 3, 2, 5
 
@@ -154,3 +156,68 @@ def test_deterministic_action_is_the_tanh_of_the_mean_and_tanh_networks_use_tanh
     assert not np.allclose(got, np.tanh(loc), atol=1e-3)
     with pytest.raises(ValueError, match="activation"):
         mlp_actor_critic(OBS, ACT, policy_hidden=(8,), value_hidden=(6,), activation="relu")
+
+
+# ---- the categorical policy and the Nature-CNN actor-critic (Atari) ---------------------------
+
+def test_categorical_log_prob_entropy_and_sampling_match_scipy():
+    logits = np.random.default_rng(0).normal(size=(6, 5)).astype(np.float32) * 2
+    dist = CategoricalDistribution(5)
+    actions = np.array([0, 4, 2, 2, 1, 3])
+    want = special.log_softmax(logits.astype(np.float64), axis=-1)[np.arange(6), actions]
+    np.testing.assert_allclose(dist.log_prob(jnp.asarray(logits), jnp.asarray(actions)), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(dist.entropy(jnp.asarray(logits), None),
+                               stats.entropy(special.softmax(logits.astype(np.float64), axis=-1), axis=-1), rtol=1e-5)
+    np.testing.assert_array_equal(dist.mode(jnp.asarray(logits)), logits.argmax(-1))
+    # Uniform logits: entropy log 5, every action log(1/5) (negative control: not the skewed row's).
+    flat = jnp.zeros((1, 5))
+    np.testing.assert_allclose(dist.entropy(flat, None), [np.log(5)], rtol=1e-6)
+    np.testing.assert_allclose(dist.log_prob(flat, jnp.array([3])), [-np.log(5)], rtol=1e-6)
+    # Samples follow the softmax: 40,000 draws of row 0 within 4 standard errors of each probability.
+    draws = np.asarray(dist.sample_no_postprocessing(jnp.broadcast_to(jnp.asarray(logits[0]), (40_000, 5)), jax.random.key(1)))
+    p = special.softmax(logits[0].astype(np.float64))
+    freq = np.bincount(draws, minlength=5) / draws.size
+    assert np.all(np.abs(freq - p) < 4 * np.sqrt(p * (1 - p) / draws.size) + 1e-9), (freq, p)
+
+
+def numpy_conv(x, w, b, stride):
+    """A VALID strided convolution, channels last, from windows and an einsum (the reference)."""
+    k = w.shape[0]
+    windows = np.lib.stride_tricks.sliding_window_view(x, (k, k), axis=(1, 2))[:, ::stride, ::stride]  # (B, H', W', C, k, k)
+    return np.einsum("bhwcij,ijco->bhwo", windows, w) + b
+
+
+def numpy_nature(trunk, frames):
+    x = np.moveaxis(frames.astype(np.float64) / 255.0, 1, -1)
+    p = trunk["params"]
+    for i, stride in enumerate((4, 2, 1)):
+        conv = p[f"Conv_{i}"]
+        x = np.maximum(numpy_conv(x, np.asarray(conv["kernel"], np.float64), np.asarray(conv["bias"]), stride), 0)
+    x = x.reshape(x.shape[0], -1)
+    return np.maximum(x @ np.asarray(p["Dense_0"]["kernel"], np.float64) + np.asarray(p["Dense_0"]["bias"]), 0)
+
+
+def test_cnn_actor_critic_matches_a_numpy_forward_pass_and_shares_its_trunk():
+    actor = cnn_actor_critic((4, 84, 84), 6)
+    params = actor.init(*jax.random.split(jax.random.key(0), 3))
+    assert set(params) == set(NETWORKS) and set(params["policy"]) == {"trunk", "actor"}
+    frames = np.random.default_rng(2).integers(0, 256, size=(3, 4, 84, 84), dtype=np.uint8)
+    h = numpy_nature(params["policy"]["trunk"], frames)
+    head = lambda p, x: x @ np.asarray(p["params"]["Dense_0"]["kernel"], np.float64) + np.asarray(p["params"]["Dense_0"]["bias"])
+    logits = head(params["policy"]["actor"], h)
+    v, v_shaped = actor.values(params, None, jnp.asarray(frames), True)
+    np.testing.assert_allclose(v, head(params["value"], h)[:, 0], rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(v_shaped, head(params["shaped_value"], h)[:, 0], rtol=1e-3, atol=1e-4)
+    assert not np.allclose(v, v_shaped)  # two critics
+    act = actor.act(params, None, jnp.asarray(frames), jax.random.key(3))
+    assert act.action.shape == (3,) and act.action.dtype == jnp.int32 and np.all((0 <= act.action) & (act.action < 6))
+    want = special.log_softmax(logits, axis=-1)
+    np.testing.assert_allclose(act.log_prob, want[np.arange(3), np.asarray(act.action)], rtol=1e-3, atol=1e-4)
+    log_prob, entropy = actor.evaluate(params, None, jnp.asarray(frames), act.raw_action, jax.random.key(4))
+    np.testing.assert_allclose(log_prob, act.log_prob, rtol=1e-6)
+    assert np.all(entropy > 0) and np.all(entropy <= np.log(6) + 1e-5)
+    np.testing.assert_array_equal(actor.deterministic(params, None, jnp.asarray(frames)), logits.argmax(-1))
+    # The value loss reaches the shared trunk (in params["policy"]), not the actor head.
+    grads = jax.grad(lambda p: actor.values(p, None, jnp.asarray(frames), False)[0].sum())(params)
+    size = lambda tree: sum(float(jnp.abs(g).sum()) for g in jax.tree.leaves(tree))
+    assert size(grads["policy"]["trunk"]) > 0 and size(grads["policy"]["actor"]) == 0

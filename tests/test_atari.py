@@ -1,0 +1,91 @@
+"""The Atari adapter (dcnjax.atari) over ale-py's AtariVectorEnv: shapes and dtypes, clipped
+reward against the true score, episodic life's lost lives against whole games (checked against
+the same games played without it), the true successor at episode ends."""
+
+import numpy as np
+import pytest
+
+from dcnjax.atari import AtariSettings, AtariVector, ScoreKeeper, clip_reward
+
+STEPS = 1200  # random Breakout: a game lasts about 300 agent steps
+
+
+def play(episodic_life: bool, steps: int = STEPS, seed: int = 0):
+    env = AtariVector("breakout", 2, AtariSettings(episodic_life=episodic_life, num_threads=1), seed=seed)
+    keeper, rng = ScoreKeeper(2), np.random.default_rng(seed)
+    first = env.reset()
+    trace = []
+    for _ in range(steps):
+        step = env.step(rng.integers(0, env.num_actions, size=2))
+        trace.append((step, keeper.update(step)))
+    env.close()
+    return env, first, trace
+
+
+@pytest.fixture(scope="module")
+def with_lives():
+    return play(episodic_life=True)
+
+
+def test_shapes_dtypes_and_the_clipped_reward(with_lives):
+    env, first, trace = with_lives
+    assert env.num_actions == 4 and env.frame_shape == (4, 84, 84)
+    assert first.shape == (2, 4, 84, 84) and first.dtype == np.uint8
+    step = trace[0][0]
+    assert step.obs.shape == step.next_obs.shape == (2, 4, 84, 84) and step.obs.dtype == np.uint8
+    for field in ("reward", "score"):
+        assert getattr(step, field).shape == (2,) and getattr(step, field).dtype == np.float32
+    assert all(getattr(step, f).dtype == bool for f in ("terminated", "truncated", "game_over"))
+    scores = np.concatenate([s.score for s, _ in trace])
+    rewards = np.concatenate([s.reward for s, _ in trace])
+    np.testing.assert_array_equal(rewards, np.sign(scores))
+    assert scores.max() >= 1 and set(np.unique(rewards)) <= {0.0, 1.0}  # Breakout scores 1, 4 or 7 a brick
+    np.testing.assert_array_equal(clip_reward(np.array([-3.5, 0.0, 7.0])), [-1.0, 0.0, 1.0])
+
+
+def test_a_game_spans_its_lives_as_the_same_game_played_without_episodic_life(with_lives):
+    """Same seed, same actions: with episodic life every lost life ends a learning episode, but
+    the games and their scores are the ones the plain env (ended only by game overs) plays."""
+    _, _, lives = with_lives
+    _, _, plain = play(episodic_life=False)
+    game_over = np.array([s.game_over for s, _ in lives])
+    np.testing.assert_array_equal(game_over, np.array([s.terminated | s.truncated for s, _ in plain]))
+    np.testing.assert_array_equal(np.array([s.score for s, _ in lives]), np.array([s.score for s, _ in plain]))
+    scores = lambda trace: np.concatenate([done for _, done in trace])
+    np.testing.assert_array_equal(scores(lives), scores(plain))
+    # Independently: each env's game scores are the sums of its scores between game overs.
+    raw = np.array([s.score for s, _ in plain])
+    for e in range(2):
+        ends = np.flatnonzero(game_over[:, e])
+        sums = [raw[a + 1:b + 1, e].sum() for a, b in zip(np.r_[-1, ends[:-1]], ends)]
+        got = [done[[e == i for i in np.flatnonzero(s.game_over)]] for s, done in lives if s.game_over.any()]
+        np.testing.assert_array_equal(np.concatenate(got), sums)
+    # Negative control: lives were lost (4 per game of Breakout's 5) without ending the game.
+    terminated = np.array([s.terminated for s, _ in lives])
+    assert game_over.sum() >= 2 and terminated.sum() >= 4 * game_over.sum()
+
+
+def test_the_true_successor_of_an_episodes_last_step(with_lives):
+    _, first, trace = with_lives
+    previous = first
+    for step, _ in trace:
+        # Within a game (a lost life included) the successor is what the policy acts on next.
+        np.testing.assert_array_equal(step.next_obs[~step.game_over], step.obs[~step.game_over])
+        # A game over restarts the game: the policy acts next on a new game's first frames,
+        # not on the successor of the last step.
+        if step.game_over.any():
+            assert not np.array_equal(step.next_obs[step.game_over], step.obs[step.game_over])
+        # Frames stack: the successor's older frames are the previous observation's newer ones.
+        np.testing.assert_array_equal(step.next_obs[:, :3], previous[:, 1:])
+        previous = step.obs
+
+
+def test_bad_settings_and_games_are_refused():
+    with pytest.raises(ValueError, match="repeat_action_probability"):
+        AtariSettings(repeat_action_probability=1.5)
+    with pytest.raises(ValueError, match="noop_max"):
+        AtariSettings(noop_max=-1)
+    with pytest.raises(ValueError, match="cannot make game 'pongg'"):
+        AtariVector("pongg", 1)
+    with pytest.raises(RuntimeError, match="reset"):
+        AtariVector("pong", 1).step(np.zeros(1, int))
