@@ -44,11 +44,14 @@ def standardize(x: jax.Array, eps: float = 1e-8) -> jax.Array:
     return (x - jnp.mean(x)) / (jnp.std(x) + eps)
 
 
-def mix_advantages(advantages: jax.Array, shaped_advantages: jax.Array, delta: float) -> jax.Array:
+def mix_advantages(advantages: jax.Array, shaped_advantages: jax.Array, delta: float, shaped_weight=None) -> jax.Array:
     """δ · norm(A) + (1 − δ) · norm(A_Φ) (docs/method.md §10; seed §4.3's Q_comb, Table 1's δ = 0.9).
 
     A comes from the environment reward, A_Φ from the shaped reward r + F; each is
     standardised before the mix. (The seed's Algorithm 1 writes this weight as μ; the φ_GCN
     reference code builds the mix but weights the shaped term by zero. Neither is copied.)
+    ``shaped_weight`` is 1 − δ given apart, for a δ held as float32 data (:mod:`dcnjax.arms`):
+    rounded once from the Python float, it weighs A_Φ exactly as a Python δ's 1 − δ does.
     """
-    return delta * standardize(advantages) + (1.0 - delta) * standardize(shaped_advantages)
+    shaped_weight = 1.0 - delta if shaped_weight is None else shaped_weight
+    return delta * standardize(advantages) + shaped_weight * standardize(shaped_advantages)

@@ -13,7 +13,8 @@ from their shared :func:`template`; each run reads its own :class:`Arm`:
   (``tests/test_trainer.py`` checks that its update is plain PPO's);
 - ``dcn``: φ_DCN's PageRank digraph operator, else φ_GCN's undirected one (a program whose
   runs use both computes both and each run reads its own);
-- ``delta``: the advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ);
+- ``delta``: the advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ) (and 1 − δ beside it, rounded
+  from the Python float, so that a run's own program and a shared one weigh A_Φ alike);
 - ``undelayed``: learn from the per-step reward instead of the delayed one the template's env
   pays (a delay-1 run in a delayed program).
 
@@ -42,6 +43,7 @@ class Arm:
     shaped: jax.Array  # bool: a shaping method (False: plain PPO)
     dcn: jax.Array  # bool: φ_DCN's operator (False: φ_GCN's)
     delta: jax.Array  # float32: the advantage mix δ (1 for plain PPO)
+    shaped_weight: jax.Array  # float32: 1 − δ, rounded once from the Python float (dcnjax.advantages.mix_advantages)
     undelayed: jax.Array  # bool: learn from the per-step reward, not the env's delayed one
 
 
@@ -49,10 +51,12 @@ def arm_of(config: TrainConfig, template: TrainConfig | None = None) -> Arm:
     """The :class:`Arm` of ``config`` in the program of ``template`` (default: its own)."""
     template = template or config
     shaping = config.shaping
+    delta = 1.0 if shaping is None else shaping.delta
     return Arm(
         shaped=jnp.asarray(shaping is not None),
         dcn=jnp.asarray(shaping is not None and shaping.operator == "dcn"),
-        delta=jnp.asarray(1.0 if shaping is None else shaping.delta, jnp.float32),
+        delta=jnp.asarray(delta, jnp.float32),
+        shaped_weight=jnp.asarray(1.0 - delta, jnp.float32),
         undelayed=jnp.asarray(config.delay == 1 and template.delay != 1),
     )
 

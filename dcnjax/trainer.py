@@ -432,11 +432,11 @@ def make_trainer(
     def gae_of(reward, v, v_next, traj: Rollout, lam):
         return gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, lam)
 
-    def mixed_advantages(advantages, traj: Rollout, reward, F, v_shaped, v_shaped_next, delta):
+    def mixed_advantages(advantages, traj: Rollout, reward, F, v_shaped, v_shaped_next, arm: arms_lib.Arm):
         """A_Φ = GAE(r + F), the δ-mix with the environment's A, and the diagnostics of F's
         effect on them."""
         shaped_adv, shaped_targets = gae_of(reward + F, v_shaped, v_shaped_next, traj, config.gae_lambda)
-        advantage = mix_advantages(advantages, shaped_adv, delta)
+        advantage = mix_advantages(advantages, shaped_adv, arm.delta, arm.shaped_weight)
         stats = {
             "shaping_to_reward_std": diagnostics.std_ratio(F, reward),
             "shaping_advantage_share": diagnostics.shaping_advantage_share(
@@ -474,7 +474,7 @@ def make_trainer(
             shaping_stats = {**shaped.stats, "shaping_mean": jnp.mean(F), "shaping_std": jnp.std(F)}
             with jax.named_scope("advantages"):
                 advantage, shaped_targets, advantage_stats = mixed_advantages(
-                    advantages, traj, reward, F, v_shaped, v_shaped_next, ts.arm.delta
+                    advantages, traj, reward, F, v_shaped, v_shaped_next, ts.arm
                 )
             shaping_stats.update(advantage_stats)
             # A plain-PPO run of a shared program reports no shaping, as a plain-PPO program.

@@ -30,8 +30,8 @@ def test_the_methods_and_an_undelayed_ppo_share_one_program(study):
 
 def test_each_run_reads_its_own_arm(study):
     template = arms.template(list(study.values()))
-    got = {k: {f: np.asarray(getattr(arms.arm_of(c, template), f)).item() for f in ("shaped", "dcn", "delta", "undelayed")}
-           for k, c in study.items()}
+    fields = ("shaped", "dcn", "delta", "undelayed")
+    got = {k: {f: np.asarray(getattr(arms.arm_of(c, template), f)).item() for f in fields} for k, c in study.items()}
     assert got["ppo"] == {"shaped": False, "dcn": False, "delta": 1.0, "undelayed": False}
     assert got["gcn"] == {"shaped": True, "dcn": False, "delta": pytest.approx(0.9), "undelayed": False}
     assert got["dcn"] == {"shaped": True, "dcn": True, "delta": pytest.approx(0.9), "undelayed": False}
