@@ -111,22 +111,18 @@ class AtariVector:
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         obs, score, terminated, truncated, info = self.env.step(np.asarray(actions, np.int64))
-        lives = np.asarray(info["lives"])
+        terminated, truncated, lives = (np.asarray(x) for x in (terminated, truncated, info["lives"]))
         # A lost life leaves the game running with one life fewer; a game that ended has reset
         # itself (as many lives as before or more, its frame count restarted).
-        game_over = np.asarray(truncated) | (np.asarray(terminated) & (lives >= self._lives))
+        game_over = truncated | (terminated & (lives >= self._lives))
         # After a lost life the game plays on and ``obs`` is the successor (ale-py's final_obs
         # is then not this game's frames); after a game's end the game restarted, and the
         # successor is the ended game's final_obs.
-        next_obs = obs
-        if game_over.any():
-            next_obs = np.where(game_over[:, None, None, None], info["final_obs"], obs)
-        self._lives = lives.copy()
-        self._obs = obs
+        next_obs = np.where(game_over[:, None, None, None], info["final_obs"], obs) if game_over.any() else obs
+        self._lives, self._obs = lives.copy(), obs
         score = np.asarray(score, np.float32)
         return AtariStep(obs=obs, next_obs=next_obs, reward=clip_reward(score), score=score,
-                         terminated=np.asarray(terminated) & ~np.asarray(truncated), truncated=np.asarray(truncated),
-                         game_over=game_over)
+                         terminated=terminated & ~truncated, truncated=truncated, game_over=game_over)
 
     def close(self) -> None:
         self.env.close()
