@@ -35,6 +35,27 @@ from dcnjax import validation
 #: Emulator frames per agent step (ale-py's frame skip).
 FRAME_SKIP = 4
 
+#: The seed's 18 Atari games (Table 2, Figure 3), as ale-py ROM ids.
+TABLE2_GAMES: tuple[str, ...] = (
+    "alien", "amidar", "assault", "beam_rider", "berzerk", "breakout", "demon_attack", "fishing_derby",
+    "frostbite", "gopher", "ice_hockey", "jamesbond", "ms_pacman", "qbert", "robotank", "seaquest",
+    "wizard_of_wor", "zaxxon",
+)
+
+
+def games() -> tuple[str, ...]:
+    """The games ale-py ships (its ROM ids), or none when ale-py is not installed."""
+    try:
+        from ale_py import roms
+    except ImportError:
+        return ()
+    return tuple(roms.get_all_rom_ids())
+
+
+def is_game(name: str) -> bool:
+    """Whether ``name`` is an Atari game ale-py can make."""
+    return name in games()
+
 
 def clip_reward(reward: np.ndarray) -> np.ndarray:
     """The reward PPO learns from on Atari: the sign of the game's, in {−1, 0, 1} (float32)."""
@@ -108,9 +129,19 @@ class AtariVector:
 
     def step(self, actions: np.ndarray) -> AtariStep:
         """One agent step (``FRAME_SKIP`` frames) of every env with integer ``actions``."""
+        self.send(actions)
+        return self.recv()
+
+    def send(self, actions: np.ndarray) -> None:
+        """Start a step (:meth:`step` in two halves: several vector envs step at once when each
+        is sent its actions before any is received)."""
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        obs, score, terminated, truncated, info = self.env.step(np.asarray(actions, np.int64))
+        self.env.send(np.asarray(actions, np.int64))
+
+    def recv(self) -> AtariStep:
+        """Finish the step :meth:`send` started."""
+        obs, score, terminated, truncated, info = self.env.recv()
         terminated, truncated, lives = (np.asarray(x) for x in (terminated, truncated, info["lives"]))
         # A lost life leaves the game running with one life fewer; a game that ended has reset
         # itself (as many lives as before or more, its frame count restarted).
@@ -140,3 +171,16 @@ class ScoreKeeper:
         finished = self.running[step.game_over].copy()
         self.running[step.game_over] = 0.0
         return finished
+
+
+def host_env(game: str, num_envs: int, settings: AtariSettings = AtariSettings()):
+    """``num_envs`` envs of ``game`` per seed, for the trainer: a
+    :class:`dcnjax.host_envs.HostVectorEnv` whose pool makes one :class:`AtariVector` per
+    seed (seeded by the seed's key)."""
+    from dcnjax import host_envs
+
+    probe = AtariVector(game, 1, settings)
+    frame_shape, num_actions = probe.frame_shape, probe.num_actions
+    probe.close()
+    pool = host_envs.HostEnvPool(lambda seed: AtariVector(game, num_envs, settings, seed=seed))
+    return host_envs.HostVectorEnv(pool, num_envs, frame_shape, num_actions)

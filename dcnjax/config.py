@@ -15,7 +15,7 @@ from typing import Literal
 
 import tyro
 
-from dcnjax import evaluation, health, validation
+from dcnjax import atari, evaluation, health, validation
 from dcnjax.envs import ENVIRONMENTS
 from dcnjax.policy import ACTIVATIONS
 from dcnjax.shaping import ShapingConfig
@@ -159,8 +159,10 @@ def _positive(name: str, value) -> None:
 
 def validate(c: TrainConfig) -> None:
     """Raise ``ValueError`` with a one-line message for the first invalid field of ``c``."""
-    if c.env not in ENVIRONMENTS:
-        raise ValueError(f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}")
+    if c.env not in ENVIRONMENTS and not atari.is_game(c.env):
+        raise ValueError(
+            f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}, or an Atari game of ale-py"
+        )
     if not (c.shaping is None or isinstance(c.shaping, ShapingConfig)):
         raise ValueError(f"shaping must be a ShapingConfig or None (plain PPO), got {c.shaping!r}")
     validation.check_choice("on_nonfinite", c.on_nonfinite, health.POLICIES)
@@ -224,6 +226,21 @@ def _brax_published(**settings) -> TrainConfig:
     )
 
 
+def _atari(**settings) -> TrainConfig:
+    """PPO on Atari with the seed's Table 1 settings (those of the PPO paper and CleanRL's
+    ``ppo_atari``): 8 envs × 128 steps, 4 epochs of 4 minibatches, lr 2.5e-4 decayed linearly,
+    γ 0.99, λ 0.95, clip 0.1, entropy 0.01, gradient norm 0.5; clipped rewards, pixels scaled
+    by 1/255 (no observation or reward normalisation), no in-program evaluation (the host
+    plays the final policy: experiments/atari.py), no delay."""
+    table1 = dict(
+        env="breakout", delay=1, num_envs=8, unroll_length=128, num_minibatches=4, update_epochs=4,
+        learning_rate=2.5e-4, learning_rate_schedule="linear", gamma=0.99, gae_lambda=0.95, clip_eps=0.1,
+        entropy_coef=0.01, value_coef=0.5, max_grad_norm=0.5, normalize_observations=False, normalize_rewards=False,
+        eval_envs=0,
+    )
+    return TrainConfig(**{**table1, **settings})
+
+
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one
 #: GPU, the shaping study's so far. ``brax_halfcheetah``, ``brax_ant``, ``brax_humanoid``:
 #: Brax's published PPO settings for those envs (:func:`_brax_published`). ``paper``: the seed's
@@ -231,7 +248,9 @@ def _brax_published(**settings) -> TrainConfig:
 #: minibatches, lr 3e-4 decayed linearly, entropy 0, clip 0.2, gradient norm 0.5, 64×64 tanh
 #: networks, 3M steps); its 2,048 steps come from 16 envs × 128 instead of 1 env × 2,048.
 #: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
-#: the positive control on the delayed-reward corridor (small enough for a test).
+#: the positive control on the delayed-reward corridor (small enough for a test). ``atari``: the
+#: seed's Atari setting (:func:`_atari`), 10M agent steps; ``atari_cpu``: the same at 32 steps
+#: an unroll and 6,144 agent steps, for a laptop-class CPU.
 PRESETS: dict[str, TrainConfig] = {
     "brax": TrainConfig(),
     "brax_halfcheetah": _brax_published(
@@ -250,6 +269,10 @@ PRESETS: dict[str, TrainConfig] = {
         num_envs=16, unroll_length=128, num_minibatches=32, update_epochs=10, learning_rate=3e-4,
         learning_rate_schedule="linear", entropy_coef=0.0, clip_eps=0.2, max_grad_norm=0.5, gamma=0.99,
         gae_lambda=0.95, total_steps=3_000_000, policy_hidden=(64, 64), value_hidden=(64, 64), activation="tanh",
+    ),
+    "atari": _atari(total_steps=10_000_000, shaping=ShapingConfig(graph_features="frame")),
+    "atari_cpu": _atari(
+        unroll_length=32, total_steps=8 * 32 * 24, shaping=ShapingConfig(graph_features="frame", graph_nodes=128),
     ),
     "cpu": TrainConfig(
         num_envs=24, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,

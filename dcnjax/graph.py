@@ -159,6 +159,18 @@ def create_graph(
     )
 
 
+def pooled_frame(frames: jax.Array, size: int) -> jax.Array:
+    """A pixel state as the graph sees it (``graph_features="frame"``): the newest frame of a
+    ``(..., stack, H, W)`` stack, average-pooled to ``size × size`` cells in [0, 1], flattened to
+    ``(..., size²)``. ``size`` must divide ``H`` and ``W``."""
+    height, width = frames.shape[-2:]
+    if height % size or width % size:
+        raise ValueError(f"graph_frame_size={size} must divide the frame's sides {height}×{width}")
+    newest = jnp.asarray(frames[..., -1, :, :], jnp.float32) / 255.0
+    cells = newest.reshape(newest.shape[:-2] + (size, height // size, size, width // size))
+    return jnp.mean(cells, axis=(-3, -1)).reshape(newest.shape[:-2] + (size * size,))
+
+
 def _check_obs(graph: TransitionGraph, name: str, obs) -> None:
     if jnp.ndim(obs) < 1 or jnp.shape(obs)[-1] != graph.obs_dim:
         raise ValueError(

@@ -54,6 +54,8 @@ class ActorCritic(NamedTuple):
         critic's value when ``shaped`` (static) is true, else ``V`` again.
       deterministic: ``(params, normalizer, obs) -> action``, the action evaluation plays (the
         distribution's mode); optional, only :mod:`dcnjax.evaluation` needs it.
+      features: ``(params, obs) -> embedding``, the policy's learned features of a state
+        (optional; the graph's ``graph_features="embedding"`` reads them).
     """
 
     init: Callable[[jax.Array, jax.Array, jax.Array], Any]
@@ -61,6 +63,7 @@ class ActorCritic(NamedTuple):
     evaluate: Callable[..., tuple[jax.Array, jax.Array]]
     values: Callable[..., tuple[jax.Array, jax.Array]]
     deterministic: Callable[..., jax.Array] | None = None
+    features: Callable[..., jax.Array] | None = None
 
 
 def mlp_actor_critic(
@@ -158,18 +161,75 @@ class CategoricalDistribution(brax_distribution.ParametricDistribution):
         return self.create_dist(parameters).entropy()
 
 
+def strided_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """A VALID convolution, ``x`` ``(..., H, W, C)`` channels last, ``kernel`` ``(k, k, C, D)``
+    with ``k`` a multiple of ``stride``, computed as space-to-depth and shifted matmuls: the same
+    function as :func:`jax.lax.conv_general_dilated` (tested against it). XLA:CPU differentiates
+    convolutions about ten times more slowly inside a loop or a cond than at the top level of a
+    program — the trainer's PPO epochs are both — and matmuls it does not."""
+    k, s = kernel.shape[0], stride
+    if k % s:
+        raise ValueError(f"kernel size {k} must be a multiple of the stride {s}")
+    h, w, c = x.shape[-3:]
+    lead = x.shape[:-3]
+    x = x[..., : h // s * s, : w // s * s, :].reshape(lead + (h // s, s, w // s, s, c))
+    x = jnp.swapaxes(x, -4, -3).reshape(lead + (h // s, w // s, s * s * c))  # (p, q, c) per cell
+    kb = k // s
+    blocks = kernel.reshape(kb, s, kb, s, c, -1).transpose(0, 2, 1, 3, 4, 5).reshape(kb, kb, s * s * c, -1)
+    out_h, out_w = h // s - kb + 1, w // s - kb + 1
+    return sum(
+        jnp.einsum("...hwc,cd->...hwd", x[..., i:i + out_h, j:j + out_w, :], blocks[i, j])
+        for i in range(kb) for j in range(kb)
+    )
+
+
+class _Conv(nn.Module):
+    """A VALID, strided convolution with a bias: ``lax.conv_general_dilated`` (``"xla"``) or
+    :func:`strided_conv` (``"matmul"``), the same parameters either way."""
+
+    features: int
+    size: int
+    stride: int
+    kernel_init: Callable
+    implementation: str
+
+    @nn.compact
+    def __call__(self, x):
+        kernel = self.param("kernel", self.kernel_init, (self.size, self.size, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        if self.implementation == "matmul":
+            return strided_conv(x, kernel, self.stride) + bias
+        lead = x.shape[:-3]
+        y = jax.lax.conv_general_dilated(
+            x.reshape((-1,) + x.shape[-3:]), kernel, (self.stride, self.stride), "VALID",
+            dimension_numbers=("NHWC", "HWIO", "NHWC"),
+        )
+        return y.reshape(lead + y.shape[1:]) + bias
+
+
+#: How :class:`NatureTrunk` convolves: XLA's convolution, or :func:`strided_conv`'s matmuls.
+CONV_IMPLEMENTATIONS: tuple[str, ...] = ("xla", "matmul")
+
+
+def default_conv() -> str:
+    """``"matmul"`` on a CPU (see :func:`strided_conv`), ``"xla"`` (cuDNN) on a GPU."""
+    return "matmul" if jax.default_backend() == "cpu" else "xla"
+
+
 class NatureTrunk(nn.Module):
     """The convolutional trunk of DQN's and PPO's Atari networks (Mnih et al. 2015): 32 8×8 /4,
     64 4×4 /2, 64 3×3 /1, dense 512, ReLUs; orthogonal initialisation with gain √2, zero biases
     (the PPO implementations' choice). Input ``(..., stack, 84, 84)`` uint8 frames, as ale-py's
-    ``AtariVectorEnv`` stacks them, scaled to [0, 1]."""
+    ``AtariVectorEnv`` stacks them, scaled to [0, 1]. ``conv``: :data:`CONV_IMPLEMENTATIONS`."""
+
+    conv: str = "xla"
 
     @nn.compact
     def __call__(self, frames):
         init = nn.initializers.orthogonal(np.sqrt(2))
         x = jnp.moveaxis(jnp.asarray(frames, jnp.float32) / 255.0, -3, -1)  # channels last
-        for features, size, stride in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
-            x = nn.relu(nn.Conv(features, (size, size), strides=(stride, stride), padding="VALID", kernel_init=init)(x))
+        for i, (features, size, stride) in enumerate(((32, 8, 4), (64, 4, 2), (64, 3, 1))):
+            x = nn.relu(_Conv(features, size, stride, init, self.conv, name=f"Conv_{i}")(x))
         x = x.reshape(x.shape[:-3] + (-1,))
         return nn.relu(nn.Dense(512, kernel_init=init)(x))
 
@@ -185,16 +245,22 @@ class _Head(nn.Module):
         return nn.Dense(self.outputs, kernel_init=nn.initializers.orthogonal(self.gain))(features)
 
 
-def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int) -> ActorCritic:
+def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int, conv: str | None = None) -> ActorCritic:
     """PPO's Atari actor-critic (CleanRL's ``ppo_atari``): a :class:`NatureTrunk` shared by a
     policy head (``num_actions`` logits, gain 0.01) and the critics' heads (gain 1). The trunk
     lives in ``params["policy"]``; the value loss trains it too, through the critic reading it.
     ``normalizer`` is ignored (pixels are scaled by 1/255). ``frame_shape``: one observation's,
-    e.g. ``(4, 84, 84)``."""
-    trunk, actor, critic = NatureTrunk(), _Head(num_actions, 0.01), _Head(1, 1.0)
+    e.g. ``(4, 84, 84)``. ``conv``: the trunk's convolution (default :func:`default_conv`)."""
+    conv = conv or default_conv()
+    if conv not in CONV_IMPLEMENTATIONS:
+        raise ValueError(f"conv must be one of {', '.join(CONV_IMPLEMENTATIONS)}, got {conv!r}")
+    trunk, actor, critic = NatureTrunk(conv), _Head(num_actions, 0.01), _Head(1, 1.0)
     dist = CategoricalDistribution(num_actions)
     frames = jnp.zeros((1, *frame_shape), jnp.uint8)
 
+    # Under vmap over seeds, orthogonal initialisation batches its QR decompositions, which
+    # XLA:CPU runs so slowly that it seems to hang (minutes for 3 seeds): one seed at a time.
+    @jax.custom_batching.sequential_vmap
     def init(k_policy, k_value, k_shaped_value):
         k_trunk, k_actor = jax.random.split(k_policy)
         trunk_params = trunk.init(k_trunk, frames)
@@ -228,4 +294,5 @@ def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int) -> ActorCri
     def deterministic(params, normalizer, obs):
         return dist.mode(logits(params, obs))
 
-    return ActorCritic(init=init, act=act, evaluate=evaluate, values=values, deterministic=deterministic)
+    return ActorCritic(init=init, act=act, evaluate=evaluate, values=values, deterministic=deterministic,
+                       features=features)

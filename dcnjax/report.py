@@ -30,8 +30,8 @@ MODEL_CAVEAT = (
 )
 
 #: The published tables a report can set beside ours, by name.
-Published = Literal["seed_table3", "cleanrl_ppo"]
-PUBLISHED: tuple[str, ...] = ("seed_table3", "cleanrl_ppo")
+Published = Literal["seed_table3", "cleanrl_ppo", "seed_table2"]
+PUBLISHED: tuple[str, ...] = ("seed_table3", "cleanrl_ppo", "seed_table2")
 
 
 def published_section(records: list[dict], which: Published) -> str:
@@ -46,6 +46,15 @@ def published_section(records: list[dict], which: Published) -> str:
         return ("\n## Beside Gym PPO\n\nTheirs: CleanRL's `ppo_continuous_action` after 1M steps on Gym's v4 "
                 f"tasks (3 seeds). {MODEL_CAVEAT}\n\n"
                 + tables.anchor_table(records, published_lib.CLEANRL_PPO_1M, "CleanRL PPO, 1M steps"))
+    if which == "seed_table2":
+        return ("\n## Beside the seed's Table 2 and CleanRL's PPO\n\nTheirs: the seed's Table 2, means of 10 runs "
+                "(\"10M frames\", which the φ_GCN reference counts as agent steps: 40M frames), no spread; its text "
+                "gives 15 of the 18 games. And plain PPO at 10M agent steps (CleanRL's `ppo_atari_envpool_xla_jax`, "
+                "3 seeds, mean of the last 100 training episodes): the bar our PPO must reach at that budget "
+                "before a shaping gain means anything. Theirs are scores at their budget; ours at the budget "
+                "above. The delay columns do not apply (Atari is undelayed).\n\n"
+                + tables.published_comparison_table(records, published_lib.SEED_TABLE2) + "\n"
+                + tables.anchor_table(records, published_lib.CLEANRL_PPO_ATARI_10M, "CleanRL PPO, 10M agent steps"))
     raise ValueError(f"published must be one of {', '.join(PUBLISHED)}, got {which!r}")
 
 

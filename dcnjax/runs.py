@@ -40,6 +40,9 @@ class ResumableRun:
     :func:`~dcnjax.arms.template`: ``arms`` then holds one :class:`~dcnjax.arms.Arm` per entry
     of ``seeds`` (a seed may repeat, once per method), and ``operators`` the shaping operators
     they use. Default: every run is ``config``'s own method.
+
+    ``restart(state) -> state`` mends a state restored from a checkpoint written by another
+    process: host envs (:mod:`dcnjax.host_envs`) restart their games there.
     """
 
     def __init__(
@@ -54,6 +57,7 @@ class ResumableRun:
         meta: dict | None = None,
         arms: Sequence[arms_lib.Arm] | None = None,
         operators: tuple[str, ...] | None = None,
+        restart: Callable[[Any], Any] | None = None,
     ):
         if not (isinstance(every, int) and every >= 1):
             raise ValueError(f"checkpoint interval must be an integer >= 1, got {every!r}")
@@ -63,11 +67,13 @@ class ResumableRun:
             raise ValueError(f"arms must hold one Arm per seed: {len(arms)} arms for {len(self.seeds)} seeds")
         self.arms = arms_lib.stack(arms)
         self.trainer = trainer.make_trainer(config, env=env, progress=progress, operators=operators)
+        self.env = env
         self.length = min(every, self.trainer.num_iterations)
         self.checkpointer = checkpoint.Checkpointer(directory)
         self.meta = dict(meta or {})
         self.keys = trainer.seed_keys(self.seeds)
         self.run_s = 0.0  # seconds of training so far, set by execute
+        self.restart = restart
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
 
@@ -98,6 +104,8 @@ class ResumableRun:
         if self.checkpointer.latest_step() is not None:
             state, history, saved = self.checkpointer.restore(self.template())
             done, run_s = saved["step"], saved.get("run_s", 0.0)
+            if self.restart is not None:
+                state = self.restart(state)
         else:
             state, history, done, run_s = init(self.keys, self.arms), {}, 0, 0.0
         while done < total:

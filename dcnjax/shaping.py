@@ -45,6 +45,7 @@ from dcnjax.pagerank import PageRankOptions, PageRankResult
 OPERATORS: tuple[str, ...] = ("dcn", "gcn")
 POTENTIALS: tuple[str, ...] = ("beta", "alpha_beta")
 GRAPH_STATISTICS: tuple[str, ...] = ("running", "frozen")
+GRAPH_FEATURES: tuple[str, ...] = ("observation", "frame", "embedding")
 POTENTIAL_CONTROLS: tuple[str, ...] = ("none", "shuffled", "constant")
 
 
@@ -89,6 +90,13 @@ class ShapingConfig:
     """How a state finds its node in abstract mode: random-projection signs or nearest centroid."""
     graph_decay: float = 1.0
     """Per-iteration decay of the graph's counts (1: none)."""
+    graph_features: Literal["observation", "frame", "embedding"] = "observation"
+    """What a state is to the graph: its observation (normalised as the policy sees it), or for
+    pixels the newest frame average-pooled to graph_frame_size² cells, or the policy's embedding
+    (the CNN trunk's features, as φ_GCN's reference); frame and embedding features are
+    normalised by running statistics of their own (graph_statistics applies)."""
+    graph_frame_size: int = 12
+    """Side of the pooled frame (graph_features="frame"); it must divide the frame's side (84)."""
     graph_statistics: Literal["running", "frozen"] = "frozen"
     """Normalise the graph's states by the policy's running statistics, or by a copy frozen after graph_freeze_iteration (a state keeps its node)."""
     graph_freeze_iteration: int = 10
@@ -121,6 +129,7 @@ class ShapingConfig:
         validation.check_choice("graph_mode", self.graph_mode, GRAPH_MODES)
         validation.check_choice("graph_assignment", self.graph_assignment, ASSIGNMENTS)
         validation.check_choice("graph_statistics", self.graph_statistics, GRAPH_STATISTICS)
+        validation.check_choice("graph_features", self.graph_features, GRAPH_FEATURES)
         validation.check_choice("potential_control", self.potential_control, POTENTIAL_CONTROLS)
         if not isinstance(self.pagerank, PageRankOptions):
             raise ValueError(f"pagerank must be a PageRankOptions, got {self.pagerank!r}")
@@ -128,7 +137,7 @@ class ShapingConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0 and value < float("inf")):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        for name in ("hidden", "graph_nodes", "dcn_every", "dcn_steps"):
+        for name in ("hidden", "graph_nodes", "graph_frame_size", "dcn_every", "dcn_steps"):
             validation.check_positive_int(name, getattr(self, name))
         if not (isinstance(self.classes, int) and self.classes >= 2):
             raise ValueError(f"classes must be an integer >= 2, got {self.classes!r}")

@@ -23,9 +23,10 @@ from typing import Annotated
 import numpy as np
 from tqdm import tqdm
 
-from dcnjax import arms, compilation, health, provenance, published, records as records_lib, report, runs, tables
+from dcnjax import arms, atari, compilation, health, provenance, published, records as records_lib, report, runs, tables
 from dcnjax.cli import FLAT, fail
 from dcnjax.config import PRESETS, Method, TrainConfig, replace
+from dcnjax.envs import ENVIRONMENTS
 
 #: A run of the study: (env, method, delay).
 RunKey = tuple[str, str, int]
@@ -143,18 +144,19 @@ class Progress:
 
 
 def run_seeds(cfg: TrainConfig, run: runs.ResumableRun, programs: dict, tracker: Progress):
-    """Train (or finish) all seeds of one config; returns metrics and timings."""
+    """Train (or finish) all seeds of one config; returns the final (vmapped) state, the
+    metrics and the timings."""
     previous = run.checkpointer.latest_step() or 0
     tracker.open(previous)
     try:
-        _, metrics = run.execute(programs)
+        state, metrics = run.execute(programs)
     finally:
         tracker.close()
     wall = np.array([tracker.wall_time.get(i, np.nan) for i in range(cfg.num_iterations)])
     metrics["wall_time_s"] = np.broadcast_to(wall, metrics["iteration"].shape).copy()
     lower_s = sum(p.lower_s for p in programs.values())
     compile_s = sum(p.compile_s for p in programs.values())
-    return metrics, {"lower_s": lower_s, "compile_s": compile_s, "run_s": run.run_s,
+    return state, metrics, {"lower_s": lower_s, "compile_s": compile_s, "run_s": run.run_s,
                      "resumed_at_iteration": previous or None,
                      "steps_per_s": len(run.seeds) * cfg.num_iterations * cfg.batch_size / run.run_s,
                      "program_bytes": max(p.memory_bytes for p in programs.values())}
@@ -184,9 +186,10 @@ def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict,
     return batch
 
 
-def prepare_out(args: StudyArgs, seeds: list[int]) -> Path:
-    """Create (or, with --resume, check) the output folder before anything compiles."""
-    out = args.out or Path("runs") / f"mujoco_delayed-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+def prepare_out(args, seeds: list[int], name: str = "mujoco_delayed") -> Path:
+    """Create (or, with --resume, check) the output folder before anything compiles (``args``:
+    a study's flags, with ``out``, ``resume`` and ``identity()``; ``name``: the default folder's)."""
+    out = args.out or Path("runs") / f"{name}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     study_file = out / "study.json"
     identity = {"flags": args.identity(), "seeds": seeds}
     if args.resume:
@@ -209,20 +212,31 @@ def prepare_out(args: StudyArgs, seeds: list[int]) -> Path:
     return out
 
 
-def check_flags(args: StudyArgs) -> dict[RunKey, TrainConfig]:
-    """Every run's config, or a one-line error for the first bad flag (before anything compiles)."""
-    for name in ("seeds", "checkpoint_every"):
+def check_common_flags(args, counts: tuple[str, ...], lists: tuple[str, ...]) -> None:
+    """A study's flags that every study checks alike: each of ``counts`` >= 1, ``--seed-start``
+    >= 0, each of ``lists`` non-empty and without repeats (one-line errors)."""
+    for name in counts:
         if getattr(args, name) < 1:
             raise fail(f"--{name.replace('_', '-')} must be >= 1")
-    if args.compile_workers is not None and args.compile_workers < 1:
-        raise fail("--compile-workers must be >= 1")
     if args.seed_start < 0:
         raise fail("--seed-start must be >= 0")
-    for name in ("envs", "methods"):
-        if not getattr(args, name):
+    for name in lists:
+        values = getattr(args, name)
+        if not values:
             raise fail(f"--{name} needs at least one value")
-        if len(set(getattr(args, name))) < len(getattr(args, name)):
-            raise fail(f"--{name} lists a value twice: {' '.join(getattr(args, name))}")
+        if len(set(values)) < len(values):
+            raise fail(f"--{name} lists a value twice: {' '.join(values)}")
+
+
+def check_flags(args: StudyArgs) -> dict[RunKey, TrainConfig]:
+    """Every run's config, or a one-line error for the first bad flag (before anything compiles)."""
+    check_common_flags(args, counts=("seeds", "checkpoint_every"), lists=("envs", "methods"))
+    if args.compile_workers is not None and args.compile_workers < 1:
+        raise fail("--compile-workers must be >= 1")
+    for env in args.envs:
+        if env not in ENVIRONMENTS:
+            raise fail(f"unknown environment {env!r} for this study; valid names: {', '.join(sorted(ENVIRONMENTS))}"
+                       + ("; Atari games run in experiments/atari.py" if atari.is_game(env) else ""))
     if args.undelayed_ppo and args.config.delay == 1:
         raise fail("--undelayed-ppo adds plain PPO at delay 1, which --delay 1 already trains: drop one of them")
     try:
@@ -300,7 +314,7 @@ def main(args: StudyArgs) -> Path:
             label = labels[name]
             parts = {part: compiled[name, part] for part in ("init", "run")}
             try:
-                metrics, timing = run_seeds(templates[name], resumable[name], parts, trackers[name])
+                _, metrics, timing = run_seeds(templates[name], resumable[name], parts, trackers[name])
             except health.NumericalError as e:
                 raise fail(f"{label}: {e}; the newest checkpoint under {out / 'checkpoints'} is intact") from None
             skipped = int(metrics["skipped_updates"][:, -1].sum())

@@ -47,7 +47,8 @@ For checkpointing, :func:`make_trainer` exposes the loop in parts: ``init(key)``
 ``run(state, start, length)``; a run in chunks computes exactly what ``train`` does.
 
 The environment, the policy and the rollout are arguments: any unbatched Brax-style env built
-like :func:`dcnjax.envs.make_env`'s, any :class:`dcnjax.policy.ActorCritic` (default: Brax's
+like :func:`dcnjax.envs.make_env`'s, or a vector env stepped on the host (Atari:
+:mod:`dcnjax.host_envs`, whose states reach the graph as ``ShapingConfig.graph_features``), any :class:`dcnjax.policy.ActorCritic` (default: Brax's
 MLP networks with a tanh-normal policy), and any ``collect`` with the signature of
 :func:`dcnjax.rollout.collect` (the only function that steps the env: another kind of
 environment brings its own).
@@ -67,14 +68,14 @@ from flax import struct
 
 from dcnjax import arms as arms_lib
 from dcnjax import devices as devices_lib
-from dcnjax import diagnostics, evaluation, health, ppo
+from dcnjax import diagnostics, evaluation, health, host_envs, ppo
 from dcnjax import envs as dcn_envs
 from dcnjax import graph as graph_lib
 from dcnjax import reward_normalization as reward_norm
 from dcnjax import shaping as shaping_lib
 from dcnjax.advantages import gae, mix_advantages, standardize
 from dcnjax.config import TrainConfig
-from dcnjax.policy import ActorCritic, mlp_actor_critic
+from dcnjax.policy import ActorCritic, cnn_actor_critic, mlp_actor_critic
 from dcnjax import rollout as rollout_lib
 from dcnjax.rollout import FinishedEpisodes, Rollout, RunningReturns
 
@@ -115,6 +116,7 @@ class Trainer(NamedTuple):
     run: Callable[["TrainState", jax.Array, int], tuple["TrainState", Metrics]]
     train: Callable[..., tuple["TrainState", Metrics]]  # train(key, arm=None)
     num_iterations: int
+    actor: ActorCritic  # the policy and critics the run trains
 
 
 @struct.dataclass
@@ -157,6 +159,42 @@ class Shaped(NamedTuple):
     F: jax.Array
     stats: Metrics
     ok: dict[str, jax.Array]  # health flags of the stages (dcnjax.health.QUANTITIES)
+
+
+def iteration_keys(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """An iteration's keys from the state's: the next state's key, the rollout's, PPO's."""
+    key, k_roll, k_ppo = jax.random.split(key, 3)
+    return key, k_roll, k_ppo
+
+
+def check_host_env(config: TrainConfig, env, mesh) -> None:
+    """Refuse the settings a host env (:mod:`dcnjax.host_envs`) cannot run with."""
+    if env.num_envs != config.num_envs:
+        raise ValueError(f"the host env has {env.num_envs} envs, the config's num_envs is {config.num_envs}")
+    if config.eval_envs:
+        raise ValueError("eval_envs must be 0 with a host env: its policy is evaluated on the host (dcnjax.host_envs)")
+    if mesh is not None:
+        raise ValueError("a host env cannot be split over a device mesh")
+
+
+def graph_features(shaping: shaping_lib.ShapingConfig, actor: ActorCritic, obs_shape: tuple[int, ...]):
+    """``graph_features``' function ``(params, obs) -> features``, or ``None`` for the
+    observations themselves (which must then be vectors)."""
+    if shaping.graph_features == "observation":
+        if len(obs_shape) != 1:
+            raise ValueError(
+                f"graph_features='observation' needs vector observations, got shape {obs_shape}; "
+                "use 'frame' or 'embedding' for pixels"
+            )
+        return None
+    if shaping.graph_features == "frame":
+        if len(obs_shape) < 3:
+            raise ValueError(f"graph_features='frame' needs frame stacks (stack, H, W), got shape {obs_shape}")
+        graph_lib.pooled_frame(jnp.zeros((1, *obs_shape), jnp.uint8), shaping.graph_frame_size)  # checks the size
+        return lambda params, obs: graph_lib.pooled_frame(obs, shaping.graph_frame_size)
+    if actor.features is None:
+        raise ValueError("graph_features='embedding' needs an actor-critic with features (e.g. cnn_actor_critic)")
+    return lambda params, obs: actor.features(params, obs)
 
 
 def seed_keys(seeds) -> jax.Array:
@@ -213,7 +251,7 @@ def make_trainer(
     *,
     env=None,
     actor_critic: ActorCritic | None = None,
-    collect: Callable[..., tuple[Any, RunningReturns, FinishedEpisodes, Rollout]] = rollout_lib.collect,
+    collect: Callable[..., tuple[Any, RunningReturns, FinishedEpisodes, Rollout]] | None = None,
     progress: ProgressFn | None = None,
     mesh: jax.sharding.Mesh | None = None,
     operators: tuple[str, ...] | None = None,
@@ -234,12 +272,15 @@ def make_trainer(
       env: optional unbatched environment to use instead of ``make_env(config.env, ...)``
         (``config.delay`` and ``config.episode_length`` are then not applied); it must be built
         like :func:`~dcnjax.envs.make_env`'s, with ``info['truncation']`` and
-        ``info['true_reward']``.
+        ``info['true_reward']``. Or a vector env stepped on the host
+        (:class:`dcnjax.host_envs.HostVectorEnv`, ``env.batched``) of ``config.num_envs`` envs:
+        no in-program evaluation (``eval_envs`` 0) and no mesh.
       actor_critic: optional policy and critics (default: :func:`~dcnjax.policy.mlp_actor_critic`
-        with ``config.policy_hidden`` / ``config.value_hidden``).
-      collect: the rollout (default :func:`dcnjax.rollout.collect`, for on-device Brax-style
-        envs); called as ``collect(env, actor, params, normalizer, env_state, running, key,
-        unroll_length, split)``.
+        with ``config.policy_hidden`` / ``config.value_hidden``; for a host env of frames,
+        :func:`~dcnjax.policy.cnn_actor_critic`).
+      collect: the rollout (default :func:`dcnjax.rollout.collect` for on-device Brax-style
+        envs, :func:`dcnjax.host_envs.collect` for host envs); called as ``collect(env, actor,
+        params, normalizer, env_state, running, key, unroll_length, split)``.
       progress: optional host function called once per iteration (per seed under ``vmap``)
         with a dict of scalar metrics; it must not block for long.
       mesh: optional one-axis (``"envs"``) device mesh to split the environments over
@@ -256,17 +297,25 @@ def make_trainer(
         devices_lib.check_mesh(mesh, {"num_envs": config.num_envs,
                                       "the minibatch size": config.batch_size // config.num_minibatches})
     split = functools.partial(devices_lib.split_envs, mesh=mesh)
-    base_env = env if env is not None else dcn_envs.make_env(
-        config.env, delay=config.delay, episode_length=config.episode_length
-    )
-    train_env = dcn_envs.training_env(base_env, config.num_envs)
-    obs_size, action_size = dcn_envs.observation_size(base_env), base_env.action_size
-    actor = actor_critic or mlp_actor_critic(
-        obs_size, action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
-        normalize_observations=config.normalize_observations, activation=config.activation,
-    )
-    eval_env = evaluation.evaluation_env(base_env, config.eval_envs) if config.eval_envs else None
+    if getattr(env, "batched", False):  # a host vector env (dcnjax.host_envs)
+        check_host_env(config, env, mesh)
+        train_env, obs_shape, eval_env = env, tuple(env.observation_shape), None
+        actor = actor_critic or cnn_actor_critic(obs_shape, env.num_actions)
+        collect = collect or host_envs.collect
+    else:
+        base_env = env if env is not None else dcn_envs.make_env(
+            config.env, delay=config.delay, episode_length=config.episode_length
+        )
+        train_env = dcn_envs.training_env(base_env, config.num_envs)
+        obs_shape = (dcn_envs.observation_size(base_env),)
+        actor = actor_critic or mlp_actor_critic(
+            obs_shape[0], base_env.action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
+            normalize_observations=config.normalize_observations, activation=config.activation,
+        )
+        eval_env = evaluation.evaluation_env(base_env, config.eval_envs) if config.eval_envs else None
+        collect = collect or rollout_lib.collect
     shaping = config.shaping
+    features = graph_features(shaping, actor, obs_shape) if shaping is not None else None
     shaped_critic = shaping is not None and shaping.shaped_critic
     operators = tuple(operators) if operators is not None else arms_lib.operators([config])
     if shaping is not None and (not operators or set(operators) - {"dcn", "gcn"}):
@@ -290,10 +339,13 @@ def make_trainer(
         return running_statistics.normalize(obs, normalizer) if config.normalize_observations else obs
 
     # ---- initial state ------------------------------------------------------------------
-    def init_shaping(k_graph, k_dcn, normalizer) -> ShapingState:
+    def init_shaping(k_graph, k_dcn, normalizer, params) -> ShapingState:
         k_graph, k_perm = jax.random.split(k_graph)
+        if features is not None:  # the graph's own statistics of its features
+            feature_size = jax.eval_shape(features, params, jnp.zeros((1, *obs_shape), jnp.float32)).shape[-1]
+            normalizer = running_statistics.init_state(specs.Array((feature_size,), jnp.float32))
         graph = graph_lib.create_graph(
-            shaping.graph_nodes, obs_size, key=k_graph, mode=shaping.graph_mode,
+            shaping.graph_nodes, normalizer.mean.shape[-1], key=k_graph, mode=shaping.graph_mode,
             assignment=shaping.graph_assignment, decay=shaping.graph_decay,
         )
         dcn_params = shaping_lib.init_params(k_dcn, graph, shaping)
@@ -311,7 +363,7 @@ def make_trainer(
     def init(key, arm: arms_lib.Arm | None = None) -> TrainState:
         k_env, k_pol, k_val, k_sval, k_graph, k_dcn, key = jax.random.split(key, 7)
         params = actor.init(k_pol, k_val, k_sval)
-        normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.float32))
+        normalizer = running_statistics.init_state(specs.Array(obs_shape, jnp.float32))
         reward_normalizer = None
         if config.normalize_rewards:
             reward_normalizer = reward_norm.init(config.num_envs)
@@ -322,7 +374,7 @@ def make_trainer(
             opt_state=optimizer.init(params),
             normalizer=normalizer,
             reward_normalizer=reward_normalizer,
-            shaping=init_shaping(k_graph, k_dcn, normalizer) if shaping is not None else None,
+            shaping=init_shaping(k_graph, k_dcn, normalizer, params) if shaping is not None else None,
             env_state=split(train_env.reset(k_env)),
             key=key,
             env_steps=jnp.zeros((), jnp.int32),
@@ -363,10 +415,23 @@ def make_trainer(
         return ts, reward, ts.reward_normalizer.statistics.std
 
     # ---- 2.–5. graph, operator, DCN fit, potentials and F ---------------------------------
-    def update_graph(state: ShapingState, traj: Rollout, reward, returns, normalizer, iteration):
+    def graph_inputs(state: ShapingState, params, traj: Rollout, normalizer, iteration):
+        """The batch's states and successors as the graph sees them, and the statistics that
+        normalised them: the observations by the policy's (``graph_statistics``), or the
+        ``graph_features`` by their own running (or frozen) statistics."""
+        if features is None:
+            statistics = graph_statistics(shaping, state, normalizer, iteration)
+            return statistics, normalized(statistics, traj.obs), normalized(statistics, traj.next_obs)
+        x, x_next = features(params, traj.obs), features(params, traj.next_obs)
+        statistics = running_statistics.update(state.graph_statistics, x)
+        if shaping.graph_statistics == "frozen":
+            follow = iteration <= shaping.graph_freeze_iteration
+            statistics = jax.tree.map(lambda new, old: jnp.where(follow, new, old), statistics, state.graph_statistics)
+        return statistics, running_statistics.normalize(x, statistics), running_statistics.normalize(x_next, statistics)
+
+    def update_graph(state: ShapingState, params, traj: Rollout, reward, returns, normalizer, iteration):
         """Stage 2: the batch's transitions into G, states normalised as the graph sees them."""
-        statistics = graph_statistics(shaping, state, normalizer, iteration)
-        s, s_next = normalized(statistics, traj.obs), normalized(statistics, traj.next_obs)
+        statistics, s, s_next = graph_inputs(state, params, traj, normalizer, iteration)
         graph = graph_lib.add_transitions(state.graph, s, s_next, reward, traj.done, returns)
         return state.replace(graph=graph, graph_statistics=statistics), s, s_next
 
@@ -396,12 +461,12 @@ def make_trainer(
         picked = jax.tree.map(lambda d, g: jnp.where(arm.dcn, d, g), results["dcn"], results["gcn"])
         return (*picked, warm)
 
-    def shape_batch(state: ShapingState, arm: arms_lib.Arm, traj: Rollout, reward, returns, normalizer,
+    def shape_batch(state: ShapingState, arm: arms_lib.Arm, params, traj: Rollout, reward, returns, normalizer,
                     iteration) -> Shaped:
         """Stages 2–5 on one batch (``reward``: the one PPO learns from, ``returns``: its
         λ-returns, the labels' return-to-go)."""
         with jax.named_scope("graph_sums"):
-            state, s, s_next = update_graph(state, traj, reward, returns, normalizer, iteration)
+            state, s, s_next = update_graph(state, params, traj, reward, returns, normalizer, iteration)
         with jax.named_scope("operator"):
             operator, pr, warm_start = graph_operator(state, arm)
         with jax.named_scope("dcn_fit"):
@@ -467,7 +532,7 @@ def make_trainer(
             returns_to_go = targets if shaping.label_lambda == config.gae_lambda else gae_of(
                 reward, v, v_next, traj, shaping.label_lambda
             )[1]
-            shaped = shape_batch(ts.shaping, ts.arm, traj, reward, returns_to_go, normalizer, index)
+            shaped = shape_batch(ts.shaping, ts.arm, ts.params, traj, reward, returns_to_go, normalizer, index)
             ok.update(shaped.ok)
             # A bad shaping update is discarded whole (graph, DCN, ξ, Φ) and shapes nothing.
             ts, F = accept_shaping(ts, shaped, ok)
@@ -554,7 +619,7 @@ def make_trainer(
     def iteration(ts: TrainState, index):
         before = ts
         k_eval = jax.random.fold_in(ts.key, EVALUATION_STREAM)  # leaves the training's keys as they are
-        key, k_roll, k_ppo = jax.random.split(ts.key, 3)
+        key, k_roll, k_ppo = iteration_keys(ts.key)
         ts = ts.replace(key=key)
         with jax.named_scope("rollout"):
             ts, traj, finished = rollout(ts, k_roll)
@@ -601,4 +666,4 @@ def make_trainer(
     def train(key: jax.Array, arm: arms_lib.Arm | None = None) -> tuple[TrainState, Metrics]:
         return jax.lax.scan(iteration, init(key, arm), jnp.arange(num_iterations, dtype=jnp.int32))
 
-    return Trainer(init=init, run=run, train=train, num_iterations=num_iterations)
+    return Trainer(init=init, run=run, train=train, num_iterations=num_iterations, actor=actor)

@@ -25,7 +25,7 @@ from dcnjax.shaping import ShapingConfig
     (dict(shaping=dict(delta=-0.1)), "delta must lie in"),
     (dict(shaping=dict(pagerank=dict(mu=0.0))), "mu must lie in the open interval"),
     (dict(shaping=dict(pagerank=dict(solver="lu"))), r"solver must be one of \('power', 'solve'\)"),
-    (dict(env="pong"), "unknown environment 'pong'"),
+    (dict(env="pongo"), "unknown environment 'pongo'"),
     (dict(method="rnd"), "method must be one of"),
     (dict(shaping="rnd"), "shaping must be a ShapingConfig or None"),
     (dict(shaping=dict(graph_nodes=100)), "power of two"),
@@ -89,6 +89,17 @@ def test_presets():
     assert (paper.update_epochs, paper.learning_rate, paper.learning_rate_schedule, paper.entropy_coef) == (10, 3e-4, "linear", 0.0)
     assert (paper.clip_eps, paper.max_grad_norm, paper.gamma, paper.gae_lambda, paper.total_steps) == (0.2, 0.5, 0.99, 0.95, 3_000_000)
     assert (paper.policy_hidden, paper.value_hidden, paper.activation, paper.normalize_rewards) == ((64, 64), (64, 64), "tanh", True)
+    # The seed's Table 1 Atari PPO (that of the PPO paper and CleanRL): 8 envs × 128 steps, 4
+    # minibatches × 4 epochs, clipped rewards, no normalisation, no delay, pooled-frame graph.
+    a = preset("atari")
+    assert (a.num_envs, a.unroll_length, a.num_minibatches, a.update_epochs) == (8, 128, 4, 4)
+    assert (a.learning_rate, a.learning_rate_schedule, a.clip_eps, a.entropy_coef, a.gamma) == (2.5e-4, "linear", 0.1, 0.01, 0.99)
+    assert (a.delay, a.normalize_observations, a.normalize_rewards, a.eval_envs, a.total_steps) == (1, False, False, 0, 10_000_000)
+    assert a.shaping.graph_features == "frame" and preset("atari_cpu").batch_size == 256
+    with pytest.raises(ValueError, match="unknown environment 'no_such_game'.*Atari game"):
+        preset("atari", env="no_such_game")
+    with pytest.raises(ValueError, match="graph_frame_size"):
+        preset("atari", shaping={"graph_frame_size": 0})
     # Brax's published PPO settings: 327,680 env steps per update, minibatches of Brax's
     # batch_size × unroll_length, its discount, entropy cost, epochs and reward scaling.
     brax_settings = {  # env: (num_envs, unroll_length, Brax's batch_size, epochs, discount, entropy, reward scaling)
@@ -108,7 +119,7 @@ def test_presets():
     assert control.env == "corridor" and control.shaping.delta == 0.5 and not control.shaping.shaped_critic
     assert (control.shaping.graph_nodes, control.shaping.graph_assignment) == (64, "centroids")
     assert preset("cpu").shaping.graph_nodes == 128
-    names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, cpu, control"
+    names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, atari, atari_cpu, cpu, control"
     assert ", ".join(PRESETS) == names
     for name in ("gpu", "seed"):  # "seed" is now "paper"
         with pytest.raises(ValueError, match=f"unknown preset '{name}'; valid presets: {names}"):

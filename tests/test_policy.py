@@ -9,7 +9,9 @@ import pytest
 from brax.training.acme import running_statistics, specs
 from scipy import special, stats
 
-from dcnjax.policy import NETWORKS, Action, CategoricalDistribution, cnn_actor_critic, mlp_actor_critic
+from dcnjax.policy import (
+    CONV_IMPLEMENTATIONS, NETWORKS, Action, CategoricalDistribution, cnn_actor_critic, mlp_actor_critic, strided_conv,
+)
 
 OBS, ACT, BATCH = 3, 2, 5
 
@@ -197,8 +199,27 @@ def numpy_nature(trunk, frames):
     return np.maximum(x @ np.asarray(p["Dense_0"]["kernel"], np.float64) + np.asarray(p["Dense_0"]["bias"]), 0)
 
 
-def test_cnn_actor_critic_matches_a_numpy_forward_pass_and_shares_its_trunk():
-    actor = cnn_actor_critic((4, 84, 84), 6)
+@pytest.mark.parametrize("size, stride, side", [(8, 4, 84), (4, 2, 20), (3, 1, 9), (4, 2, 21)])
+def test_strided_conv_is_the_convolution_and_has_its_gradients(size, stride, side):
+    """The matmul convolution against numpy's windows and XLA's convolution, values and
+    gradients (side 21: a trailing row and column no window reaches)."""
+    rng = np.random.default_rng(size + side)
+    x = rng.normal(size=(2, side, side, 5)).astype(np.float32)
+    w = rng.normal(size=(size, size, 5, 7)).astype(np.float32)
+    got = strided_conv(jnp.asarray(x), jnp.asarray(w), stride)
+    np.testing.assert_allclose(got, numpy_conv(x.astype(np.float64), w.astype(np.float64), 0.0, stride), rtol=1e-4, atol=1e-4)
+    xla = lambda x, w: jax.lax.conv_general_dilated(x, w, (stride, stride), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    loss = lambda conv: lambda x, w: jnp.sum(jnp.sin(conv(x, w)))
+    for a, b in zip(jax.grad(loss(lambda x, w: strided_conv(x, w, stride)), (0, 1))(x, w), jax.grad(loss(xla), (0, 1))(x, w)):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-3)
+    if stride > 1:
+        with pytest.raises(ValueError, match="multiple of the stride"):
+            strided_conv(jnp.asarray(x), jnp.asarray(w[:-1, :-1]), stride)
+
+
+@pytest.mark.parametrize("conv", CONV_IMPLEMENTATIONS)
+def test_cnn_actor_critic_matches_a_numpy_forward_pass_and_shares_its_trunk(conv):
+    actor = cnn_actor_critic((4, 84, 84), 6, conv=conv)
     params = actor.init(*jax.random.split(jax.random.key(0), 3))
     assert set(params) == set(NETWORKS) and set(params["policy"]) == {"trunk", "actor"}
     frames = np.random.default_rng(2).integers(0, 256, size=(3, 4, 84, 84), dtype=np.uint8)

@@ -1,0 +1,344 @@
+"""Environments stepped on the host (ale-py's Atari), inside the compiled training program or around it.
+
+The trainer (:mod:`dcnjax.trainer`) was written for on-device Brax environments: the rollout is
+a ``lax.scan`` that steps the env in the program. A host environment — any vector env with the
+interface of :class:`dcnjax.atari.AtariVector` (``reset() -> obs``, ``send(actions)``, ``recv() ->``
+:class:`dcnjax.atari.AtariStep`) — joins it in one of two ways, with the same trainer:
+
+* **in the program** (:func:`collect`, the default): each step of the rollout's scan calls the
+  host envs through :func:`jax.pure_callback`, with the actions, and gets the step's arrays
+  back. The whole run stays one jitted ``train(key)``. Under ``jax.vmap`` over seeds one call
+  steps every seed's envs (``vmap_method="broadcast_all"``).
+
+  Why ``pure_callback`` for an impure step: ``io_callback``, the callback for effects, cannot
+  be vmapped inside a ``lax.cond`` (JAX 0.10: "IO effect not supported in vmap-of-cond"), and
+  the trainer's iterations are conds. A pure callback could be dropped if its results were
+  unused, or merged with an identical call; neither can happen here, since every step's
+  actions depend on the last step's frames and feed the next. The pool counts the steps it
+  took (:attr:`HostEnvPool.steps`) and the tests check them against the trainer's count.
+  (ale-py's own XLA functions, ``AtariVectorEnv.xla``, do not serve: they need next-step
+  auto-reset, which gives no true successor of a game's last step.)
+* **around the program** (:class:`HostLoop`, ``loop="host"``): a Python loop steps the envs
+  with a jitted policy step, then hands the finished batch to the jitted iteration, whose
+  :func:`replay` builds the same :class:`~dcnjax.rollout.Rollout` from it.
+
+Both give the same batch for the same keys (``tests/test_host_envs.py``); the benchmark
+``benchmarks/atari_throughput.py`` measures which is faster.
+
+The host envs live in a :class:`HostEnvPool`, one slot per seed, made on the first ``reset``;
+the device-side :class:`HostEnvState` holds a slot's number and its current frames. The
+emulators' states are not part of the training state: a checkpoint restored in a new process
+restarts its games (:meth:`HostVectorEnv.restart`), so a resumed run is not bit-identical to an
+uninterrupted one (its games in flight are lost, their scores uncounted).
+
+Episodes and games: ``Rollout.done`` ends a *learning* episode (with episodic life a lost life
+does), while the scores the trainer reports (``true_return``, ``episodes``) are those of whole
+games, from ``game_over``; ``Rollout.reward`` is the clipped reward PPO learns from and
+``Rollout.true_reward`` the game's score.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from dcnjax.policy import ActorCritic
+from dcnjax.rollout import FinishedEpisodes, Rollout, RunningReturns
+
+
+#: Folded into a seed's key for the games a restored run restarts.
+RESTART_STREAM = 0x5EA7
+
+
+class HostStep(NamedTuple):
+    """A step of every env of a slot, as the device sees it (fields of :class:`dcnjax.atari.AtariStep`)."""
+
+    obs: jax.Array
+    next_obs: jax.Array
+    reward: jax.Array
+    score: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    game_over: jax.Array
+
+
+@struct.dataclass
+class HostEnvState:
+    """A seed's host envs as the training state holds them: their pool slot and current frames."""
+
+    slot: jax.Array  # int32 scalar
+    obs: jax.Array  # (num_envs, *frame_shape): what the policy acts on next
+
+
+def seed_of(key_data) -> int:
+    """A host env's integer seed from a raw PRNG key (``uint32[2]``): its two words."""
+    words = np.asarray(key_data, np.uint64).reshape(-1)
+    return int((words[0] << np.uint64(32) | words[-1]) % np.uint64(2**31 - 1))
+
+
+class HostEnvPool:
+    """Host vector envs, one per slot, made by ``make(seed)`` on each :meth:`reset`.
+
+    ``make(seed)`` returns a vector env with ``reset() -> obs``, ``send(actions)`` and
+    ``recv() -> step`` (:class:`dcnjax.atari.AtariVector`'s interface). Thread-safe: XLA may call back from its
+    own threads.
+    """
+
+    def __init__(self, make: Callable[[int], Any]):
+        self.make = make
+        self.envs: list[Any] = []
+        self.steps: list[int] = []  # agent steps each slot's envs took
+        self._lock = threading.Lock()
+
+    def reset(self, key_data) -> tuple[np.ndarray, np.ndarray]:
+        """A new slot with a new env for each key (``(..., 2)`` raw keys), seeded by it; returns
+        their first frames ``(..., num_envs, *frame)`` and slots ``(...)``."""
+        key_data = np.asarray(key_data)
+        batch = key_data.shape[:-1]
+        frames, slots = [], []
+        for key in key_data.reshape(-1, key_data.shape[-1]):
+            env = self.make(seed_of(key))
+            with self._lock:
+                self.envs.append(env)
+                self.steps.append(0)
+                slots.append(len(self.envs) - 1)
+            frames.append(np.asarray(env.reset()))
+        return np.stack(frames).reshape(batch + frames[0].shape), np.asarray(slots, np.int32).reshape(batch)
+
+    def env(self, slot) -> Any:
+        slot = int(slot)
+        if not 0 <= slot < len(self.envs) or self.envs[slot] is None:
+            raise RuntimeError(
+                f"host env slot {slot} does not exist in this process (a restored state must restart its games)"
+            )
+        return self.envs[slot]
+
+    def step(self, slots, actions) -> HostStep:
+        """Step each slot's envs (``slots``: ``(...)``) with its ``actions`` (``(..., num_envs)``)."""
+        slots, actions = np.asarray(slots), np.asarray(actions)
+        flat = actions.reshape((-1,) + actions.shape[slots.ndim:])
+        envs = [self.env(slot) for slot in slots.reshape(-1)]
+        for env, action in zip(envs, flat):  # every env steps at once, on its own threads
+            env.send(action)
+        steps = [env.recv() for env in envs]
+        for slot in slots.reshape(-1):
+            self.steps[int(slot)] += 1
+        return HostStep(*(np.stack([getattr(s, f) for s in steps]).reshape(slots.shape + getattr(steps[0], f).shape)
+                          for f in HostStep._fields))
+
+    def close(self) -> None:
+        with self._lock:
+            for env in self.envs:
+                if env is not None:
+                    env.close()
+            self.envs = [None] * len(self.envs)
+
+
+class HostVectorEnv:
+    """The device's handle on a :class:`HostEnvPool`: ``num_envs`` envs per seed with frames of
+    ``frame_shape`` (``frame_dtype``) and ``num_actions`` discrete actions. :meth:`reset` and
+    :meth:`step` call the host (see the module docstring); they work under ``jit`` and ``vmap``. The trainer takes it as ``env`` (``batched`` says it is a vector env)."""
+
+    batched = True
+
+    def __init__(self, pool: HostEnvPool, num_envs: int, frame_shape: tuple[int, ...], num_actions: int,
+                 frame_dtype=np.uint8):
+        self.pool, self.num_envs, self.num_actions = pool, num_envs, num_actions
+        self.frame_shape, self.frame_dtype = tuple(frame_shape), np.dtype(frame_dtype)
+        frames = jax.ShapeDtypeStruct((num_envs, *self.frame_shape), self.frame_dtype)
+        flags = jax.ShapeDtypeStruct((num_envs,), np.bool_)
+        scalars = jax.ShapeDtypeStruct((num_envs,), np.float32)
+        self._reset_shapes = (frames, jax.ShapeDtypeStruct((), np.int32))
+        self.step_shapes = HostStep(frames, frames, scalars, scalars, flags, flags, flags)
+
+    @property
+    def observation_shape(self) -> tuple[int, ...]:
+        return self.frame_shape
+
+    def reset(self, key: jax.Array) -> HostEnvState:
+        """A new slot of envs seeded by ``key`` (raw ``PRNGKey`` form)."""
+        obs, slot = jax.pure_callback(self.pool.reset, self._reset_shapes, key, vmap_method="broadcast_all")
+        return HostEnvState(slot=slot, obs=obs)
+
+    def restart(self, state):
+        """A (seed-vmapped) training state restored in a new process, with new games in new
+        slots, seeded by each seed's next key, and no game in flight (jitted: call on the host)."""
+        def fresh(ts):
+            zeros = jnp.zeros_like(ts.episode_returns.true)
+            return ts.replace(env_state=self.reset(jax.random.fold_in(ts.key, RESTART_STREAM)),
+                              episode_returns=RunningReturns(true=zeros, delayed=zeros))
+
+        return jax.jit(jax.vmap(fresh))(state)
+
+    def step(self, state: HostEnvState, action: jax.Array) -> tuple[HostEnvState, HostStep]:
+        out = jax.pure_callback(self.pool.step, self.step_shapes, state.slot, action.astype(jnp.int32),
+                                vmap_method="broadcast_all")
+        return state.replace(obs=out.obs), out
+
+
+def record(running: RunningReturns, finished: FinishedEpisodes, obs, raw_action, log_prob, out: HostStep):
+    """One host step into the trainer's terms: the running scores and clipped returns of every
+    env's game, the games it ended, and the :class:`~dcnjax.rollout.Rollout` entry (``done``: a
+    learning episode's end, a lost life with episodic life; reported scores: whole games)."""
+    over = out.game_over
+    game_score, game_reward = running.true + out.score, running.delayed + out.reward
+    running = RunningReturns(true=jnp.where(over, 0.0, game_score), delayed=jnp.where(over, 0.0, game_reward))
+    finished = FinishedEpisodes(
+        count=finished.count + jnp.sum(over),
+        true_sum=finished.true_sum + jnp.sum(jnp.where(over, game_score, 0.0)),
+        delayed_sum=finished.delayed_sum + jnp.sum(jnp.where(over, game_reward, 0.0)),
+    )
+    entry = Rollout(
+        obs=obs, next_obs=out.next_obs, raw_action=raw_action, log_prob=log_prob, reward=out.reward,
+        true_reward=out.score, terminated=out.terminated.astype(jnp.float32),
+        done=(out.terminated | out.truncated).astype(jnp.float32),
+    )
+    return running, finished, entry
+
+
+def _no_games() -> FinishedEpisodes:
+    zero = jnp.zeros(())
+    return FinishedEpisodes(zero, zero, zero)
+
+
+def collect(
+    env: HostVectorEnv,
+    actor: ActorCritic,
+    params: Any,
+    normalizer: Any,
+    env_state: HostEnvState,
+    running: RunningReturns,
+    key: jax.Array,
+    unroll_length: int,
+    split: Callable[[Any], Any] = lambda tree: tree,
+) -> tuple[HostEnvState, RunningReturns, FinishedEpisodes, Rollout]:
+    """The rollout of :func:`dcnjax.rollout.collect`'s signature for a :class:`HostVectorEnv`:
+    ``unroll_length`` steps, each a callback to the host envs (step ``t`` acts with
+    ``jax.random.split(key, unroll_length)[t]``)."""
+
+    def step(carry, k):
+        state, running, finished = carry
+        with jax.named_scope("policy"):
+            act = actor.act(params, normalizer, state.obs, k)
+        with jax.named_scope("env_step"):
+            next_state, out = env.step(state, act.action)
+        running, finished, entry = record(running, finished, state.obs, act.raw_action, act.log_prob, out)
+        return (next_state, running, finished), entry
+
+    keys = jax.random.split(key, unroll_length)
+    (env_state, running, finished), traj = jax.lax.scan(step, (env_state, running, _no_games()), keys)
+    return env_state, running, finished, traj
+
+
+# ---- the host loop ---------------------------------------------------------------------------
+@struct.dataclass
+class HostBatch:
+    """A batch the host loop collected, handed to the program as its env state: the slot, the
+    frames acted on first, each step's actions, log-probabilities and :class:`HostStep`."""
+
+    slot: jax.Array
+    obs: jax.Array  # (num_envs, *frame_shape): the frames before the batch's first step
+    action: jax.Array  # (T, num_envs)
+    log_prob: jax.Array  # (T, num_envs)
+    steps: HostStep  # each field (T, num_envs, ...)
+
+
+def replay(env, actor, params, normalizer, env_state: HostBatch, running: RunningReturns, key, unroll_length,
+           split=lambda tree: tree):
+    """The rollout of a batch the :class:`HostLoop` collected (same signature and results as
+    :func:`collect`'s, for the same keys); the env state it returns holds the frames the next
+    batch acts on."""
+    obs = jnp.concatenate([env_state.obs[None], env_state.steps.obs[:-1]])
+
+    def step(carry, xs):
+        running, finished = carry
+        o, a, lp, out = xs
+        running, finished, entry = record(running, finished, o, a, lp, out)
+        return (running, finished), entry
+
+    (running, finished), traj = jax.lax.scan(
+        step, (running, _no_games()), (obs, env_state.action, env_state.log_prob, env_state.steps)
+    )
+    return env_state.replace(obs=env_state.steps.obs[-1]), running, finished, traj
+
+
+class HostLoop:
+    """A run on a :class:`HostVectorEnv` with the env stepped *around* the program: each
+    iteration a Python loop acts with a jitted policy step (the trainer's own keys), steps the
+    host envs, and hands the batch to the jitted iteration (:func:`replay`). The results equal
+    :func:`collect`'s; ``benchmarks/atari_throughput.py`` compares their speed.
+
+    ``make_trainer`` is :func:`dcnjax.trainer.make_trainer` (passed in, which keeps this module
+    free of the trainer); its other keyword arguments go with ``trainer_kwargs``.
+    """
+
+    def __init__(self, make_trainer, config, env: HostVectorEnv, **trainer_kwargs):
+        from dcnjax.trainer import iteration_keys  # noqa: the trainer imports this module
+
+        self.env, self.config = env, config
+        self.trainer = make_trainer(config, env=env, collect=replay, **trainer_kwargs)
+        self.unroll = config.unroll_length * config.unrolls_per_batch
+        actor = self.trainer.actor
+        self._init = jax.jit(jax.vmap(self.trainer.init))
+        self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
+        self._act = jax.jit(jax.vmap(actor.act))
+        self._step_keys = jax.jit(jax.vmap(lambda key: jax.random.split(iteration_keys(key)[1], self.unroll)))
+
+    def init(self, keys, arms=None):
+        return self._init(keys, arms)
+
+    def collect(self, state) -> HostBatch:
+        """One batch of every seed's envs under the state's policy, stepped on the host."""
+        step_keys = self._step_keys(state.key)
+        slots = np.asarray(state.env_state.slot)
+        obs = state.env_state.obs
+        actions, log_probs, steps = [], [], []
+        for t in range(self.unroll):
+            act = self._act(state.params, state.normalizer, obs, step_keys[:, t])
+            action = np.asarray(act.action)
+            step = self.env.pool.step(slots, action)
+            actions.append(action), log_probs.append(act.log_prob), steps.append(step)
+            obs = step.obs
+        return HostBatch(
+            slot=state.env_state.slot, obs=state.env_state.obs, action=np.stack(actions, axis=1),
+            log_prob=jnp.stack(log_probs, axis=1), steps=HostStep(*(np.stack(f, axis=1) for f in zip(*steps))),
+        )
+
+    def iterate(self, state, index: int):
+        """One iteration of every seed: the host's batch, then the program's update."""
+        state = state.replace(env_state=self.collect(state))
+        return self._run(state, jnp.asarray(index, jnp.int32), 1)
+
+    def train(self, keys, arms=None):
+        """Every iteration from ``init``; returns the final state and the metrics ``(seeds, iterations)``."""
+        state, history = self.init(keys, arms), []
+        for index in range(self.trainer.num_iterations):
+            state, metrics = self.iterate(state, index)
+            history.append(metrics)
+        return state, {k: np.concatenate([np.asarray(m[k]) for m in history], axis=1) for k in history[0]}
+
+
+def play_games(actor: ActorCritic, params, normalizer, env, key: jax.Array, max_steps: int) -> np.ndarray:
+    """The final policy's scores: every env of the host vector ``env`` (a fresh
+    :class:`dcnjax.atari.AtariVector`, reset here) plays one whole game, all its lives, with
+    actions sampled from the policy as in training (PPO's Atari protocol); returns each env's
+    score (one game each, so short games are not favoured). A game unfinished after
+    ``max_steps`` agent steps (beyond the frame limit) scores NaN."""
+    act = jax.jit(actor.act)
+    obs = env.reset()
+    running, scores = np.zeros(env.num_envs), np.full(env.num_envs, np.nan)
+    for k in jax.random.split(key, max_steps):
+        step = env.step(np.asarray(act(params, normalizer, obs, k).action))
+        running += step.score
+        first = step.game_over & np.isnan(scores)
+        scores[first] = running[first]
+        running[step.game_over] = 0.0
+        obs = step.obs
+        if not np.isnan(scores).any():
+            break
+    return scores

@@ -1,0 +1,120 @@
+"""Host environments in the trainer (dcnjax.host_envs): the in-program rollout (a callback per
+step) and the host loop train identically; the pool steps exactly the trainer's steps; games'
+scores are bookkept apart from learning episodes; pixels' graph features."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dcnjax import atari, config as config_lib, host_envs, policy, trainer
+from dcnjax.graph import pooled_frame
+from dcnjax.rollout import FinishedEpisodes, RunningReturns
+
+SETTINGS = atari.AtariSettings(num_threads=1)
+CONFIG = config_lib.preset(
+    "atari_cpu", method="dcn", num_envs=4, unroll_length=16, num_minibatches=2, update_epochs=1,
+    total_steps=4 * 16 * 3, shaping={"graph_nodes": 64},
+)
+
+
+def in_program(keys):
+    env = atari.host_env("breakout", CONFIG.num_envs, SETTINGS)
+    tr = trainer.make_trainer(CONFIG, env=env)
+    state, metrics = jax.jit(jax.vmap(tr.train))(keys)
+    return env, state, {k: np.asarray(v) for k, v in metrics.items()}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    keys = trainer.seed_keys([0, 1])
+    env, state, metrics = in_program(keys)
+    loop_env = atari.host_env("breakout", CONFIG.num_envs, SETTINGS)
+    loop = host_envs.HostLoop(trainer.make_trainer, CONFIG, loop_env)
+    loop_state, loop_metrics = loop.train(keys)
+    return (env, state, metrics), (loop_env, loop_state, loop_metrics)
+
+
+def test_the_in_program_rollout_and_the_host_loop_train_the_same_runs(runs):
+    (env, state, metrics), (loop_env, loop_state, loop_metrics) = runs
+    assert metrics["iteration"].shape == (2, 3)
+    for name in ("true_return_sum", "episodes", "reward_mean", "policy_loss", "value_loss", "dcn_loss",
+                 "shaping_std", "potential_std", "visited_node_fraction"):
+        np.testing.assert_allclose(loop_metrics[name], metrics[name], rtol=1e-4, atol=1e-6, err_msg=name)
+    for a, b in zip(jax.tree.leaves(loop_state.params), jax.tree.leaves(state.params)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    # The shaping is alive on pixels: nodes visited, Φ spread, F the size of the reward's.
+    assert np.all(metrics["visited_node_fraction"][:, -1] > 0.1)
+    assert np.all(metrics["potential_std"][:, -1] > 0) and np.all(metrics["shaping_std"][:, -1] > 0)
+    # Negative control: the seeds' runs differ from each other.
+    assert not np.allclose(metrics["policy_loss"][0], metrics["policy_loss"][1])
+
+
+def test_the_pool_steps_each_seed_exactly_the_trainers_steps(runs):
+    """The step callback is declared pure (the module says why): it must run once a step."""
+    (env, state, _), (loop_env, loop_state, _) = runs
+    per_seed = 3 * CONFIG.unroll_length
+    assert env.pool.steps == [per_seed, per_seed] and loop_env.pool.steps == [per_seed, per_seed]
+    np.testing.assert_array_equal(state.env_steps, [3 * CONFIG.batch_size] * 2)
+
+
+def test_a_slot_this_process_never_made_is_refused():
+    pool = host_envs.HostEnvPool(lambda seed: None)
+    with pytest.raises(RuntimeError, match="restart its games"):
+        pool.step(np.int32(3), np.zeros((2,), np.int32))
+
+
+def test_games_are_scored_whole_and_learning_episodes_end_at_lost_lives():
+    """record() against a hand-counted sequence of one env: a lost life ends the learning
+    episode, not the game; the game's score is the sum of its raw scores, its clipped return
+    the sum of their signs."""
+    score = np.array([3.0, 0.0, 5.0, 1.0, 2.0], np.float32)
+    lost_life = np.array([False, True, False, False, False])
+    game_over = np.array([False, False, False, True, False])
+    running, finished = RunningReturns(jnp.zeros(1), jnp.zeros(1)), FinishedEpisodes(*(jnp.zeros(()),) * 3)
+    dones = []
+    for t in range(5):
+        out = host_envs.HostStep(
+            obs=jnp.zeros((1, 1)), next_obs=jnp.zeros((1, 1)), reward=jnp.sign(jnp.array([score[t]])),
+            score=jnp.array([score[t]]), terminated=jnp.array([lost_life[t] | game_over[t]]),
+            truncated=jnp.array([False]), game_over=jnp.array([game_over[t]]),
+        )
+        running, finished, entry = host_envs.record(running, finished, jnp.zeros((1, 1)), jnp.zeros(1, jnp.int32),
+                                                    jnp.zeros(1), out)
+        dones.append(float(entry.done[0]))
+    assert dones == [0.0, 1.0, 0.0, 1.0, 0.0]
+    assert float(finished.count) == 1 and float(finished.true_sum) == 9.0 and float(finished.delayed_sum) == 3.0
+    np.testing.assert_allclose(running.true, [2.0])  # the next game's score so far
+
+
+def test_pooled_frame_is_the_newest_frames_cell_means():
+    frames = np.random.default_rng(0).integers(0, 256, size=(2, 3, 4, 84, 84), dtype=np.uint8)
+    got = np.asarray(pooled_frame(jnp.asarray(frames), 12))
+    want = frames[:, :, -1].reshape(2, 3, 12, 7, 12, 7).mean(axis=(3, 5)).reshape(2, 3, 144) / 255.0
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert not np.allclose(got, frames[:, :, 0].reshape(2, 3, 12, 7, 12, 7).mean(axis=(3, 5)).reshape(2, 3, 144) / 255.0)
+    with pytest.raises(ValueError, match="must divide"):
+        pooled_frame(jnp.asarray(frames), 10)
+
+
+def test_graph_features_refuse_what_they_cannot_read():
+    frames = jnp.asarray(np.random.default_rng(1).integers(0, 256, size=(3, 4, 84, 84), dtype=np.uint8))
+    cnn = policy.cnn_actor_critic((4, 84, 84), 4)
+    params = cnn.init(*jax.random.split(jax.random.key(0), 3))
+    embedding = trainer.graph_features(config_lib.replace(CONFIG, shaping={"graph_features": "embedding"}).shaping,
+                                       cnn, (4, 84, 84))
+    np.testing.assert_array_equal(embedding(params, frames), cnn.features(params, frames))  # the trunk's 512
+    assert embedding(params, frames).shape == (3, 512)
+    mlp = policy.mlp_actor_critic(4, 2, policy_hidden=(8,), value_hidden=(8,))
+    with pytest.raises(ValueError, match="needs an actor-critic with features"):
+        trainer.graph_features(config_lib.replace(CONFIG, shaping={"graph_features": "embedding"}).shaping, mlp, (4,))
+    with pytest.raises(ValueError, match="needs frame stacks"):
+        trainer.graph_features(CONFIG.shaping, mlp, (4,))
+    env = atari.host_env("breakout", CONFIG.num_envs, SETTINGS)
+    observation = config_lib.replace(CONFIG, shaping={"graph_features": "observation"})
+    with pytest.raises(ValueError, match="needs vector observations"):
+        trainer.make_trainer(observation, env=env)
+    with pytest.raises(ValueError, match="eval_envs must be 0"):
+        trainer.make_trainer(config_lib.replace(CONFIG, eval_envs=4), env=env)
+    with pytest.raises(ValueError, match="num_envs"):
+        trainer.make_trainer(config_lib.replace(CONFIG, num_envs=8, total_steps=8 * 16 * 3), env=env)
