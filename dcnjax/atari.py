@@ -44,11 +44,9 @@ TABLE2_GAMES: tuple[str, ...] = (
 
 
 def games() -> tuple[str, ...]:
-    """The games ale-py ships (its ROM ids), or none when ale-py is not installed."""
-    try:
-        from ale_py import roms
-    except ImportError:
-        return ()
+    """The games ale-py (a dependency of dcnjax) ships: its ROM ids."""
+    from ale_py import roms
+
     return tuple(roms.get_all_rom_ids())
 
 

@@ -16,18 +16,23 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+import types
 from pathlib import Path
 from typing import Annotated
 
 import jax
 import numpy as np
 
-from dcnjax import atari, compilation, health, host_envs, provenance, records as records_lib, report, runs, study
+from dcnjax import atari, compilation, health, host_envs, policy, provenance, records as records_lib, report, runs, study
+from dcnjax import trainer
 from dcnjax.cli import FLAT, fail
 from dcnjax.config import PRESETS, Method, TrainConfig, replace
 
 #: Added to a run's seed for its evaluation games' seed (apart from every training seed).
 EVALUATION_SEED_OFFSET = 1_000_003
+#: The presets meant for Atari, and ale-py's frame stacks.
+ATARI_PRESETS: tuple[str, ...] = ("atari", "atari_cpu")
+FRAMES = (4, 84, 84)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +46,7 @@ class AtariArgs:
     seeds: int = 2
     """Seeds per (game, method), vmapped in one program (each with its own envs)."""
     seed_start: int = 100
-    """First evaluation seed (seeds below 100 are for development and tuning)."""
+    """First training seed of the study (seeds below 100 are for development and tuning)."""
     eval_games: int = 8
     """Games the final policy plays after training (one per env, in parallel)."""
     episodic_life: bool = True
@@ -81,11 +86,18 @@ def check_flags(args: AtariArgs) -> dict[tuple[str, str], TrainConfig]:
     unknown = [g for g in args.games if not atari.is_game(g)]
     if unknown:
         raise fail(f"unknown game(s) {' '.join(unknown)}; ale-py's games include {', '.join(atari.TABLE2_GAMES)}")
+    if args.preset not in ATARI_PRESETS:
+        raise fail(f"--preset {args.preset} is not an Atari preset; valid: {', '.join(ATARI_PRESETS)}")
     if args.config.eval_envs:
         raise fail("--eval-envs must be 0 on Atari: the final policy plays --eval-games games on the host")
     try:
         args.settings()
-        return {(g, m): replace(args.config, env=g, method=m) for g in args.games for m in args.methods}
+        configs = {(g, m): replace(args.config, env=g, method=m) for g in args.games for m in args.methods}
+        for cfg in configs.values():  # what the trainer would refuse, refused before anything is written
+            trainer.check_host_env(cfg, types.SimpleNamespace(num_envs=cfg.num_envs), None)
+            if cfg.shaping is not None:
+                trainer.graph_features(cfg.shaping, policy.cnn_actor_critic(FRAMES, 4), FRAMES)
+        return configs
     except ValueError as e:
         raise fail(str(e)) from None
 
@@ -107,9 +119,10 @@ def final_records(batch: list[dict], scores: list[np.ndarray], args: AtariArgs) 
     """The study's records with the final policy's scores as their evaluation and final return."""
     for record, s in zip(batch, scores):
         steps = float(record["env_steps"][-1])
+        finite = s[np.isfinite(s)]  # a game past the frame limit's margin is NaN (none so far)
+        mean, std = (float(np.mean(finite)), float(np.std(finite))) if finite.size else (float("nan"),) * 2
         record.update(
-            final_return=float(np.nanmean(s)) if np.isfinite(s).any() else float("nan"),
-            eval_returns=[float(np.nanmean(s))], eval_returns_std=[float(np.nanstd(s))], eval_env_steps=[steps],
+            final_return=mean, eval_returns=[mean], eval_returns_std=[std], eval_env_steps=[steps],
             eval_scores=[float(x) for x in s], frames=steps * atari.FRAME_SKIP,
             atari=dataclasses.asdict(args.settings()),
         )

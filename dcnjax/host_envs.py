@@ -16,8 +16,9 @@ interface of :class:`dcnjax.atari.AtariVector` (``reset() -> obs``, ``send(actio
   unused, or merged with an identical call; neither can happen here, since every step's
   actions depend on the last step's frames and feed the next. The pool counts the steps it
   took (:attr:`HostEnvPool.steps`) and the tests check them against the trainer's count.
-  (ale-py's own XLA functions, ``AtariVectorEnv.xla``, do not serve: they need next-step
-  auto-reset, which gives no true successor of a game's last step.)
+  (ale-py's own XLA functions, ``AtariVectorEnv.xla``, need next-step auto-reset: each game's
+  end costs an extra reset step whose action is ignored, which the rollout would have to mask
+  out of PPO's batch; they are kept for later.)
 * **around the program** (:class:`HostLoop`, ``loop="host"``): a Python loop steps the envs
   with a jitted policy step, then hands the finished batch to the jitted iteration, whose
   :func:`replay` builds the same :class:`~dcnjax.rollout.Rollout` from it.
@@ -92,7 +93,7 @@ class HostEnvPool:
     def __init__(self, make: Callable[[int], Any]):
         self.make = make
         self.envs: list[Any] = []
-        self.steps: list[int] = []  # agent steps each slot's envs took
+        self.steps: list[int] = []  # steps each slot's vector env took (each num_envs agent steps)
         self._lock = threading.Lock()
 
     def reset(self, key_data) -> tuple[np.ndarray, np.ndarray]:
@@ -112,10 +113,12 @@ class HostEnvPool:
 
     def env(self, slot) -> Any:
         slot = int(slot)
-        if not 0 <= slot < len(self.envs) or self.envs[slot] is None:
+        if not 0 <= slot < len(self.envs):
             raise RuntimeError(
                 f"host env slot {slot} does not exist in this process (a restored state must restart its games)"
             )
+        if self.envs[slot] is None:
+            raise RuntimeError(f"host env slot {slot} was closed (HostEnvPool.close)")
         return self.envs[slot]
 
     def step(self, slots, actions) -> HostStep:
@@ -167,7 +170,8 @@ class HostVectorEnv:
 
     def restart(self, state):
         """A (seed-vmapped) training state restored in a new process, with new games in new
-        slots, seeded by each seed's next key, and no game in flight (jitted: call on the host)."""
+        slots, seeded by ``fold_in(key, RESTART_STREAM)`` of each seed's key, and no game in
+        flight (jitted: call on the host)."""
         def fresh(ts):
             zeros = jnp.zeros_like(ts.episode_returns.true)
             return ts.replace(env_state=self.reset(jax.random.fold_in(ts.key, RESTART_STREAM)),
@@ -243,7 +247,8 @@ class HostBatch:
 
     slot: jax.Array
     obs: jax.Array  # (num_envs, *frame_shape): the frames before the batch's first step
-    action: jax.Array  # (T, num_envs)
+    action: jax.Array  # (T, num_envs): what the envs were stepped with
+    raw_action: jax.Array  # (T, num_envs): what the log-probability is of
     log_prob: jax.Array  # (T, num_envs)
     steps: HostStep  # each field (T, num_envs, ...)
 
@@ -262,7 +267,7 @@ def replay(env, actor, params, normalizer, env_state: HostBatch, running: Runnin
         return (running, finished), entry
 
     (running, finished), traj = jax.lax.scan(
-        step, (running, _no_games()), (obs, env_state.action, env_state.log_prob, env_state.steps)
+        step, (running, _no_games()), (obs, env_state.raw_action, env_state.log_prob, env_state.steps)
     )
     return env_state.replace(obs=env_state.steps.obs[-1]), running, finished, traj
 
@@ -271,7 +276,7 @@ class HostLoop:
     """A run on a :class:`HostVectorEnv` with the env stepped *around* the program: each
     iteration a Python loop acts with a jitted policy step (the trainer's own keys), steps the
     host envs, and hands the batch to the jitted iteration (:func:`replay`). The results equal
-    :func:`collect`'s; ``benchmarks/atari_throughput.py`` compares their speed.
+    :func:`collect`'s to float tolerance; ``benchmarks/atari_throughput.py`` compares their speed.
 
     ``make_trainer`` is :func:`dcnjax.trainer.make_trainer` (passed in, which keeps this module
     free of the trainer); its other keyword arguments go with ``trainer_kwargs``.
@@ -297,16 +302,17 @@ class HostLoop:
         step_keys = self._step_keys(state.key)
         slots = np.asarray(state.env_state.slot)
         obs = state.env_state.obs
-        actions, log_probs, steps = [], [], []
+        actions, raw_actions, log_probs, steps = [], [], [], []
         for t in range(self.unroll):
             act = self._act(state.params, state.normalizer, obs, step_keys[:, t])
             action = np.asarray(act.action)
             step = self.env.pool.step(slots, action)
-            actions.append(action), log_probs.append(act.log_prob), steps.append(step)
+            actions.append(action), raw_actions.append(act.raw_action), log_probs.append(act.log_prob)
+            steps.append(step)
             obs = step.obs
         return HostBatch(
             slot=state.env_state.slot, obs=state.env_state.obs, action=np.stack(actions, axis=1),
-            log_prob=jnp.stack(log_probs, axis=1), steps=HostStep(*(np.stack(f, axis=1) for f in zip(*steps))),
+            raw_action=jnp.stack(raw_actions, axis=1), log_prob=jnp.stack(log_probs, axis=1), steps=HostStep(*(np.stack(f, axis=1) for f in zip(*steps))),
         )
 
     def iterate(self, state, index: int):

@@ -6,7 +6,7 @@ a traced start, the same for every chunk) — then trains chunk by chunk, writin
 :class:`~dcnjax.checkpoint.Checkpointer` checkpoint after each. Started on a folder that holds a
 checkpoint, it continues from the newest one. Because every chunk runs the same compiled
 program on the restored state, a run that is killed and resumed ends bit-identical (on CPU) to
-one that was never interrupted.
+one that was never interrupted (except with host envs, whose games restart: :mod:`dcnjax.host_envs`).
 
 With ``on_nonfinite="stop"`` each chunk's ``nonfinite`` metric is checked on the host before
 the chunk's checkpoint is written: a bad chunk raises :class:`~dcnjax.health.NumericalError`
@@ -104,7 +104,7 @@ class ResumableRun:
         if self.checkpointer.latest_step() is not None:
             state, history, saved = self.checkpointer.restore(self.template())
             done, run_s = saved["step"], saved.get("run_s", 0.0)
-            if self.restart is not None:
+            if self.restart is not None and done < total:
                 state = self.restart(state)
         else:
             state, history, done, run_s = init(self.keys, self.arms), {}, 0, 0.0

@@ -98,7 +98,7 @@ class ShapingConfig:
     graph_frame_size: int = 12
     """Side of the pooled frame (graph_features="frame"); it must divide the frame's side (84)."""
     graph_statistics: Literal["running", "frozen"] = "frozen"
-    """Normalise the graph's states by the policy's running statistics, or by a copy frozen after graph_freeze_iteration (a state keeps its node)."""
+    """Normalise the graph's states by running statistics (the policy's, or with graph_features frame/embedding their own), or by a copy frozen after graph_freeze_iteration (then an observation or frame keeps its node; an embedding still moves as the policy learns)."""
     graph_freeze_iteration: int = 10
     """Iteration after which "frozen" statistics stop following the policy's."""
     dcn_every: int = 1

@@ -167,8 +167,17 @@ def iteration_keys(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     return key, k_roll, k_ppo
 
 
+#: The floor of a graph feature's std, and the clip of its normalised value (graph_features
+#: "frame" or "embedding": pooled pixels in [0, 1], 1/100 is 2.5 grey levels).
+FEATURE_STD_MIN, FEATURE_CLIP = 1e-2, 10.0
+
+
 def check_host_env(config: TrainConfig, env, mesh) -> None:
     """Refuse the settings a host env (:mod:`dcnjax.host_envs`) cannot run with."""
+    if config.delay != 1:
+        raise ValueError(f"delay must be 1 with a host env (Atari is undelayed), got {config.delay}")
+    if config.normalize_observations:
+        raise ValueError("normalize_observations must be off with a host env of frames (the CNN scales pixels by 1/255)")
     if env.num_envs != config.num_envs:
         raise ValueError(f"the host env has {env.num_envs} envs, the config's num_envs is {config.num_envs}")
     if config.eval_envs:
@@ -423,11 +432,12 @@ def make_trainer(
             statistics = graph_statistics(shaping, state, normalizer, iteration)
             return statistics, normalized(statistics, traj.obs), normalized(statistics, traj.next_obs)
         x, x_next = features(params, traj.obs), features(params, traj.next_obs)
-        statistics = running_statistics.update(state.graph_statistics, x)
-        if shaping.graph_statistics == "frozen":
-            follow = iteration <= shaping.graph_freeze_iteration
-            statistics = jax.tree.map(lambda new, old: jnp.where(follow, new, old), statistics, state.graph_statistics)
-        return statistics, running_statistics.normalize(x, statistics), running_statistics.normalize(x_next, statistics)
+        # A feature constant until the statistics freeze (a score digit) must not be divided
+        # by a vanishing std when it changes later: its std is floored, its value clipped.
+        updated = running_statistics.update(state.graph_statistics, x, std_min_value=FEATURE_STD_MIN)
+        statistics = graph_statistics(shaping, state, updated, iteration)
+        normalize = functools.partial(running_statistics.normalize, mean_std=statistics, max_abs_value=FEATURE_CLIP)
+        return statistics, normalize(x), normalize(x_next)
 
     def update_graph(state: ShapingState, params, traj: Rollout, reward, returns, normalizer, iteration):
         """Stage 2: the batch's transitions into G, states normalised as the graph sees them."""

@@ -1,6 +1,6 @@
 """experiments/atari.py (dcnjax.atari_study) end to end on a tiny budget: records, table beside
 the seed's Table 2, curves, the final policy's games; a resume from the last checkpoint in a
-new study call (the games restart) evaluates the same policy; bad flags fail in one line."""
+new study call evaluates the same policy; bad flags fail in one line."""
 
 import json
 
@@ -45,10 +45,10 @@ def test_the_study_writes_records_table_and_curves(study_folder):
     assert (study_folder / "curves.png").stat().st_size > 0 and (study_folder / "diagnostics.png").exists()
 
 
-def test_a_resumed_study_restarts_its_games_and_evaluates_the_same_policy(study_folder, capsys):
+def test_a_resumed_study_evaluates_the_same_policy(study_folder, capsys):
     """Records dropped, checkpoints kept: the resumed call restores each run's last checkpoint
-    in a process whose pool never made its envs (restart), trains nothing more, and plays the
-    same final policy on the same evaluation games."""
+    (complete: nothing restarts or trains; a restart mid-way is tests/test_host_envs.py's) and
+    plays the same final policy on the same evaluation games."""
     before = read(study_folder)
     (study_folder / "results.jsonl").unlink()
     run([*TINY, "--out", study_folder, "--resume"])
@@ -63,6 +63,10 @@ def test_a_resumed_study_restarts_its_games_and_evaluates_the_same_policy(study_
     (["--eval-games", "0"], "--eval-games must be >= 1"),
     (["--methods", "dcn", "dcn"], "lists a value twice"),
     (["--sticky-actions", "1.5"], "repeat_action_probability"),
+    (["--preset", "cpu"], "not an Atari preset"),
+    (["--shaping.graph-frame-size", "10"], "must divide"),
+    (["--shaping.graph-features", "observation"], "needs vector observations"),
+    (["--delay", "5"], "delay must be 1"),
 ])
 def test_bad_flags_are_refused_in_one_line(tmp_path, capsys, argv, words):
     with pytest.raises(SystemExit) as e:

@@ -1,5 +1,5 @@
 """Host environments in the trainer (dcnjax.host_envs): the in-program rollout (a callback per
-step) and the host loop train identically; the pool steps exactly the trainer's steps; games'
+step) and the host loop train the same runs (to float tolerance); the pool steps exactly the trainer's steps; games'
 scores are bookkept apart from learning episodes; pixels' graph features."""
 
 import jax
@@ -7,14 +7,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dcnjax import atari, config as config_lib, host_envs, policy, trainer
+from dcnjax import atari, compilation, config as config_lib, host_envs, policy, runs as runs_lib, trainer
 from dcnjax.graph import pooled_frame
 from dcnjax.rollout import FinishedEpisodes, RunningReturns
 
 SETTINGS = atari.AtariSettings(num_threads=1)
 CONFIG = config_lib.preset(
     "atari_cpu", method="dcn", num_envs=4, unroll_length=16, num_minibatches=2, update_epochs=1,
-    total_steps=4 * 16 * 3, shaping={"graph_nodes": 64},
+    total_steps=4 * 16 * 3, shaping={"graph_nodes": 64, "graph_freeze_iteration": 1},
 )
 
 
@@ -46,6 +46,10 @@ def test_the_in_program_rollout_and_the_host_loop_train_the_same_runs(runs):
     # The shaping is alive on pixels: nodes visited, Φ spread, F the size of the reward's.
     assert np.all(metrics["visited_node_fraction"][:, -1] > 0.1)
     assert np.all(metrics["potential_std"][:, -1] > 0) and np.all(metrics["shaping_std"][:, -1] > 0)
+    # The pooled frames' statistics followed iterations 0 and 1, then froze (T × N frames each).
+    count = state.shaping.graph_statistics.count  # Brax's UInt64
+    np.testing.assert_array_equal(count.lo, [2 * 16 * 4] * 2)
+    np.testing.assert_array_equal(count.hi, [0, 0])
     # Negative control: the seeds' runs differ from each other.
     assert not np.allclose(metrics["policy_loss"][0], metrics["policy_loss"][1])
 
@@ -56,6 +60,25 @@ def test_the_pool_steps_each_seed_exactly_the_trainers_steps(runs):
     per_seed = 3 * CONFIG.unroll_length
     assert env.pool.steps == [per_seed, per_seed] and loop_env.pool.steps == [per_seed, per_seed]
     np.testing.assert_array_equal(state.env_steps, [3 * CONFIG.batch_size] * 2)
+
+
+def test_a_run_restored_mid_way_in_a_new_pool_restarts_its_games_and_trains_on(tmp_path):
+    """A checkpoint after 2 of 4 iterations, restored by a run whose pool never made those envs:
+    the restart makes new ones, which then take exactly the 2 remaining iterations' steps."""
+    cfg = config_lib.replace(CONFIG, total_steps=4 * 16 * 4, shaping={"graph_nodes": 64})
+    first = atari.host_env("breakout", cfg.num_envs, SETTINGS)
+    run = runs_lib.ResumableRun(cfg, [0], tmp_path, 2, env=first, restart=first.restart)
+    programs = compilation.compile_all(run.lower(), workers=1)
+    state, metrics = programs["run"].executable(programs["init"].executable(run.keys, run.arms), jnp.asarray(0, jnp.int32))
+    run.checkpointer.save(2, state, {k: np.asarray(v) for k, v in metrics.items()}, {"run_s": 0.0})
+    run.close()
+    second = atari.host_env("breakout", cfg.num_envs, SETTINGS)
+    resumed = runs_lib.ResumableRun(cfg, [0], tmp_path, 2, env=second, restart=second.restart)
+    state, history = resumed.execute()  # its own programs, which call its own pool
+    resumed.close()
+    assert second.pool.steps == [2 * cfg.unroll_length] and first.pool.steps == [2 * cfg.unroll_length]
+    np.testing.assert_array_equal(history["iteration"][0], [0, 1, 2, 3])
+    assert np.isfinite(history["policy_loss"]).all() and int(state.env_steps[0]) == 4 * cfg.batch_size
 
 
 def test_a_slot_this_process_never_made_is_refused():
