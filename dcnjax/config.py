@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+import types
+import typing
+from typing import Any, Literal
 
 import tyro
 
@@ -316,3 +318,34 @@ def replace(config: TrainConfig, *, method: Method | None = None, **changes) -> 
         changes["shaping"] = shaping
     config = dataclasses.replace(config, **changes)
     return config if method is None else config.with_method(method)
+
+
+def from_dict(d: dict) -> TrainConfig:
+    """The :class:`TrainConfig` that ``dataclasses.asdict`` turned into ``d``, also after a trip
+    through JSON (a record's ``config``, a study's ``study.json``): the nested
+    :class:`~dcnjax.shaping.ShapingConfig` (or ``None``) and
+    :class:`~dcnjax.pagerank.PageRankOptions` rebuilt, lists back to tuples (:func:`from_json`)."""
+    return from_json(TrainConfig, d)
+
+
+def from_json(kind: Any, value: Any) -> Any:
+    """``value``, JSON data, as a value of the type ``kind``, led by the type hints of the
+    dataclass fields: a dataclass from the dict of its fields (a field the dict lacks, one added
+    since it was written, takes its default; a key that is no field is a ``ValueError``), a
+    tuple from a list, ``X | None`` as ``None`` or an ``X``; anything else as it is (strings,
+    numbers, booleans, ``inf``)."""
+    if value is None:
+        return None
+    if dataclasses.is_dataclass(kind):
+        fields, hints = dataclasses.fields(kind), typing.get_type_hints(kind)
+        unknown = sorted(set(value) - {f.name for f in fields})
+        if unknown:
+            raise ValueError(f"{kind.__name__} has no field(s) {', '.join(unknown)}")
+        return kind(**{f.name: from_json(hints[f.name], value[f.name]) for f in fields if f.name in value})
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in args if a is not type(None)]
+        return from_json(options[0], value) if len(options) == 1 else value
+    if origin is tuple:
+        return tuple(from_json(args[0] if args else Any, v) for v in value)
+    return value

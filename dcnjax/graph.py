@@ -210,12 +210,18 @@ def add_transitions(
     reward: jax.Array,
     done: jax.Array,
     returns: jax.Array | None = None,
+    weight: jax.Array | None = None,
 ) -> TransitionGraph:
     """Add a batch of transitions (s, s', r, done) to the graph (Algorithm 1, line 4).
 
     ``returns``, shaped like ``reward``, is each transition's return-to-go from s (the trainer
     passes its λ-return targets), accumulated per node for the ``"return"`` labels; ``None``
     adds zeros.
+
+    ``weight``, shaped like ``reward`` (default all 1), scales what each transition adds: 0
+    leaves a row of a fixed-shape batch out (a padding row, or a vector env's reset step),
+    so the graph is the same as if it had never been passed. Trajectory graphs take 0/1 only:
+    a 0 row takes no node and cuts the links on both sides of it.
 
     Abstract mode: ``obs``/``next_obs`` of shape ``(..., d)`` with any leading batch axes,
     ``reward``/``done`` of shape ``(...)``; ``next_obs`` must be the true successor (the terminal
@@ -235,7 +241,9 @@ def add_transitions(
         raise ValueError(f"next_obs must have the shape of obs {jnp.shape(obs)}, got {jnp.shape(next_obs)}")
     if returns is None:
         returns = jnp.zeros(batch, graph.counts.dtype)
-    for name, x in (("reward", reward), ("done", done), ("returns", returns)):
+    if weight is None:
+        weight = jnp.ones(batch, graph.counts.dtype)
+    for name, x in (("reward", reward), ("done", done), ("returns", returns), ("weight", weight)):
         if tuple(jnp.shape(x)) != batch:
             raise ValueError(f"{name} must have shape {batch} (obs without its last axis), got {jnp.shape(x)}")
     validation.check_finite("reward", reward)
@@ -244,11 +252,13 @@ def add_transitions(
     obs = jnp.asarray(obs, dtype)
     reward = jnp.asarray(reward, dtype)
     returns = jnp.asarray(returns, dtype)
+    weight = jnp.asarray(weight, dtype)
     if graph.mode == "trajectory":
-        return _add_trajectory(graph, obs, reward, returns, jnp.asarray(done))
+        return _add_trajectory(graph, obs, reward, returns, jnp.asarray(done), weight)
 
     src = assign_nodes(graph, obs).reshape(-1)
     dst = assign_nodes(graph, next_obs).reshape(-1)
+    w = weight.reshape(-1)
     flat_obs = obs.reshape(-1, graph.obs_dim)
     flat_reward = reward.reshape(-1)
     g = graph
@@ -263,19 +273,19 @@ def add_transitions(
             num_transitions=g.num_transitions * g.decay,
         )
     return g.replace(
-        counts=g.counts.at[src, dst].add(1.0),
-        visits=g.visits.at[src].add(1.0),
-        feature_sum=g.feature_sum.at[src].add(flat_obs),
-        reward_sum=g.reward_sum.at[src].add(flat_reward),
-        return_sum=g.return_sum.at[src].add(returns.reshape(-1)),
-        reward_events=g.reward_events.at[src].add((flat_reward != 0).astype(dtype)),
-        num_transitions=g.num_transitions + src.shape[0],
+        counts=g.counts.at[src, dst].add(w),
+        visits=g.visits.at[src].add(w),
+        feature_sum=g.feature_sum.at[src].add(flat_obs * w[:, None]),
+        reward_sum=g.reward_sum.at[src].add(flat_reward * w),
+        return_sum=g.return_sum.at[src].add(returns.reshape(-1) * w),
+        reward_events=g.reward_events.at[src].add((flat_reward != 0).astype(dtype) * w),
+        num_transitions=g.num_transitions + jnp.sum(w),
     )
 
 
-def _add_trajectory(graph: TransitionGraph, obs, reward, returns, done) -> TransitionGraph:
+def _add_trajectory(graph: TransitionGraph, obs, reward, returns, done, weight) -> TransitionGraph:
     if obs.ndim == 2:
-        obs, reward, returns, done = obs[:, None], reward[:, None], returns[:, None], done[:, None]
+        obs, reward, returns, done, weight = obs[:, None], reward[:, None], returns[:, None], done[:, None], weight[:, None]
     if obs.ndim != 3:
         raise ValueError(f"trajectory graphs take obs of shape (T, E, d) or (T, d), got {obs.shape}")
     T, E, _ = obs.shape
@@ -287,17 +297,18 @@ def _add_trajectory(graph: TransitionGraph, obs, reward, returns, done) -> Trans
     flat = slots.reshape(-1)
     keep = jnp.ones((n,), dtype).at[flat].set(0.0)
     counts = graph.counts * keep[:, None] * keep[None, :]
-    linked = 1.0 - done[:-1].astype(dtype)
+    kept = (weight > 0).astype(dtype)
+    linked = (1.0 - done[:-1].astype(dtype)) * kept[:-1] * kept[1:]
     counts = counts.at[slots[:-1].reshape(-1), slots[1:].reshape(-1)].add(linked.reshape(-1))
     return graph.replace(
         counts=counts,
-        visits=graph.visits.at[flat].set(1.0),
+        visits=graph.visits.at[flat].set(kept.reshape(-1)),
         feature_sum=graph.feature_sum.at[flat].set(obs.reshape(T * E, -1)),
         reward_sum=graph.reward_sum.at[flat].set(reward.reshape(-1)),
         return_sum=graph.return_sum.at[flat].set(returns.reshape(-1)),
         reward_events=graph.reward_events.at[flat].set((reward.reshape(-1) != 0).astype(dtype)),
         cursor=(graph.cursor + T * E) % n,
-        num_transitions=graph.num_transitions + T * E,
+        num_transitions=graph.num_transitions + jnp.sum(kept),
     )
 
 

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from dcnjax import arms, atari, compilation, health, provenance, published, records as records_lib, report, runs, tables
 from dcnjax.cli import FLAT, fail
-from dcnjax.config import PRESETS, Method, TrainConfig, replace
+from dcnjax.config import PRESETS, Method, TrainConfig, from_json, replace
 from dcnjax.envs import ENVIRONMENTS
 
 #: A run of the study: (env, method, delay).
@@ -210,6 +210,23 @@ def prepare_out(args, seeds: list[int], name: str = "mujoco_delayed") -> Path:
     except OSError as e:
         raise fail(f"cannot write to --out {out}: {e.strerror or e}") from None
     return out
+
+
+def load_args(out: Path) -> tuple[StudyArgs, list[int]]:
+    """The flags and seeds of the study in ``out``, rebuilt from its ``study.json``
+    (:func:`prepare_out`), with ``out`` set to it; a one-line error if ``out`` holds no study, or
+    one whose flags this version of the study no longer reads back to the same identity."""
+    study_file = Path(out) / "study.json"
+    if not study_file.is_file():
+        raise fail(f"{out} holds no study (no study.json)")
+    try:
+        saved = json.loads(study_file.read_text(encoding="utf-8"))
+        args = dataclasses.replace(from_json(StudyArgs, saved["flags"]), out=Path(out), progress=False)
+    except (ValueError, KeyError, TypeError) as e:  # JSONDecodeError is a ValueError
+        raise fail(f"{study_file} is not a study's flags: {e}") from None
+    if args.identity() != saved["flags"]:
+        raise fail(f"{study_file} does not read back to the same flags (written by another version of the study?)")
+    return args, list(saved["seeds"])
 
 
 def check_common_flags(args, counts: tuple[str, ...], lists: tuple[str, ...]) -> None:

@@ -221,6 +221,29 @@ def graph_statistics(shaping: shaping_lib.ShapingConfig, state: ShapingState, no
     return jax.tree.map(lambda new, old: jnp.where(follow, new, old), normalizer, state.graph_statistics)
 
 
+def new_shaping_state(shaping: shaping_lib.ShapingConfig, k_graph: jax.Array, k_dcn: jax.Array, statistics,
+                      dcn_optimizer: optax.GradientTransformation) -> ShapingState:
+    """An empty graph G over states normalised by ``statistics`` (Brax running statistics of
+    their size), a fresh DCN and its optimiser state, Φ = 0, and the negative control's
+    permutation of the nodes."""
+    k_graph, k_perm = jax.random.split(k_graph)
+    graph = graph_lib.create_graph(
+        shaping.graph_nodes, statistics.mean.shape[-1], key=k_graph, mode=shaping.graph_mode,
+        assignment=shaping.graph_assignment, decay=shaping.graph_decay,
+    )
+    dcn_params = shaping_lib.init_params(k_dcn, graph, shaping)
+    n = shaping.graph_nodes
+    return ShapingState(
+        graph=graph,
+        params=dcn_params,
+        opt_state=dcn_optimizer.init(dcn_params),
+        pagerank_pi=jnp.full((n,), 1.0 / n, jnp.float32),
+        node_phi=jnp.zeros((n,)),
+        graph_statistics=statistics,
+        phi_permutation=jax.random.permutation(k_perm, n).astype(jnp.int32),
+    )
+
+
 def controlled_potential(shaping: shaping_lib.ShapingConfig, state: ShapingState, node_phi: jax.Array) -> jax.Array:
     """Φ as it shapes: the DCN's, or a negative control of it (``potential_control``)."""
     if shaping.potential_control == "shuffled":
@@ -349,25 +372,10 @@ def make_trainer(
 
     # ---- initial state ------------------------------------------------------------------
     def init_shaping(k_graph, k_dcn, normalizer, params) -> ShapingState:
-        k_graph, k_perm = jax.random.split(k_graph)
         if features is not None:  # the graph's own statistics of its features
             feature_size = jax.eval_shape(features, params, jnp.zeros((1, *obs_shape), jnp.float32)).shape[-1]
             normalizer = running_statistics.init_state(specs.Array((feature_size,), jnp.float32))
-        graph = graph_lib.create_graph(
-            shaping.graph_nodes, normalizer.mean.shape[-1], key=k_graph, mode=shaping.graph_mode,
-            assignment=shaping.graph_assignment, decay=shaping.graph_decay,
-        )
-        dcn_params = shaping_lib.init_params(k_dcn, graph, shaping)
-        n = shaping.graph_nodes
-        return ShapingState(
-            graph=graph,
-            params=dcn_params,
-            opt_state=dcn_optimizer.init(dcn_params),
-            pagerank_pi=jnp.full((n,), 1.0 / n),
-            node_phi=jnp.zeros((n,)),
-            graph_statistics=normalizer,
-            phi_permutation=jax.random.permutation(k_perm, n).astype(jnp.int32),
-        )
+        return new_shaping_state(shaping, k_graph, k_dcn, normalizer, dcn_optimizer)
 
     def init(key, arm: arms_lib.Arm | None = None) -> TrainState:
         k_env, k_pol, k_val, k_sval, k_graph, k_dcn, key = jax.random.split(key, 7)

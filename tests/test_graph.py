@@ -68,6 +68,29 @@ def test_two_batches_equal_their_concatenation():
     assert_graphs_equal(two, one, atol=1e-5)
 
 
+@pytest.mark.parametrize("assignment", ["simhash", "centroids"])
+def test_zero_weight_rows_leave_the_graph_as_if_never_added(assignment):
+    s, s2, r, done = batch(4, 60)
+    returns = np.random.default_rng(5).normal(size=60).astype(np.float32)
+    keep = np.random.default_rng(6).random(60) < 0.6
+    g0 = dcnjax.create_graph(16, 4, assignment=assignment)
+    weighted = dcnjax.add_transitions(g0, s, s2, r, done, returns, weight=keep.astype(np.float32))
+    kept = dcnjax.add_transitions(g0, s[keep], s2[keep], r[keep], done[keep], returns[keep])
+    assert_graphs_equal(weighted, kept, atol=1e-5)
+    # negative control: the unweighted batch is another graph
+    assert float(dcnjax.add_transitions(g0, s, s2, r, done).num_transitions) == 60 != float(weighted.num_transitions)
+
+
+def test_a_weight_scales_every_statistic():
+    s, s2, r, done = batch(7, 40)
+    g0 = dcnjax.create_graph(8, 4)
+    once = dcnjax.add_transitions(g0, s, s2, r, done)
+    half = dcnjax.add_transitions(g0, s, s2, r, done, weight=np.full(40, 0.5, np.float32))
+    for name in ("counts", "visits", "feature_sum", "reward_sum", "reward_events", "num_transitions"):
+        np.testing.assert_allclose(getattr(half, name), 0.5 * getattr(once, name), atol=1e-6)
+    np.testing.assert_allclose(dcnjax.node_features(half), dcnjax.node_features(once), atol=1e-5)
+
+
 def test_leading_batch_axes_are_flattened():
     s, s2, r, done = batch(3, 48)
     g0 = dcnjax.create_graph(8, 4)
@@ -141,6 +164,20 @@ def test_trajectory_mode_links_time_steps_and_cuts_at_done():
     expected[new[0], new[1]] = 1.0
     np.testing.assert_array_equal(g.counts, expected)
     np.testing.assert_array_equal(dcnjax.assign_nodes(g, obs[:2] + 100), new)
+
+
+def test_a_zero_weight_trajectory_row_is_no_node_and_cuts_its_links():
+    T, E, d = 4, 1, 2
+    obs = np.arange(T * d, dtype=np.float32).reshape(T, E, d)
+    weight = np.array([[1.0], [0.0], [1.0], [1.0]], np.float32)
+    g = dcnjax.create_graph(8, d, mode="trajectory")
+    g = dcnjax.add_transitions(g, obs, obs + 1, np.zeros((T, E), np.float32), np.zeros((T, E), bool), weight=weight)
+    expected = np.zeros((8, 8))
+    expected[2, 3] = 1.0  # 0 -> 1 and 1 -> 2 are cut by the left-out step 1
+    np.testing.assert_array_equal(g.counts, expected)
+    np.testing.assert_array_equal(g.visits[:4], [1, 0, 1, 1])
+    assert float(g.num_transitions) == 3
+    assert int(dcnjax.assign_nodes(g, obs[1, 0])) != 1  # the left-out state is read at a neighbour
 
 
 def test_trajectory_batch_larger_than_capacity_is_refused():

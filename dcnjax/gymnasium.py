@@ -1,0 +1,336 @@
+"""φ_DCN shaping for any Gymnasium environment, and our delayed reward (docs/gymnasium.md).
+
+    import gymnasium as gym
+    from dcnjax.gymnasium import DCNShaping, DelayedReward, VectorDCNShaping
+
+    env = DCNShaping(DelayedReward(gym.make("Hopper-v5"), delay=20))            # a gym.Env
+    envs = VectorDCNShaping(gym.make_vec("Hopper-v5", num_envs=8, wrappers=[lambda e: DelayedReward(e, 20)]))
+
+Train any agent (Stable-Baselines3, CleanRL, your own PyTorch) on the wrapped env as on the
+env itself: the reward it sees is r + F, F = γΦ(s') − Φ(s) (eqs. 7–8), Φ = 0 at a true
+termination and kept at a time-limit truncation; ``info["env_reward"]`` is r and
+``info["shaping_reward"]`` is F.
+
+The potential comes from the wrapped env's own experience (:class:`GraphShaper`): every
+``fit_every`` steps (per env) the window of transitions is added to the transition graph
+(states normalised by running statistics of their own, frozen after
+``config.graph_freeze_iteration`` fits; labels from each transition's discounted return-to-go
+of r, bootstrapped at the window's end and at truncations by the graph's own mean return at the
+successor's node), then PageRank, the operator and ``config.dcn_steps`` Adam steps of the DCN
+run in one jitted program on JAX's default device, and Φ at every node is read off the new
+network. Before the first fit Φ = 0, so F = 0.
+
+Φ is the DCN's class-1 probability in [0, 1]; an agent that sums r + F would barely notice
+it next to returns of hundreds. With ``potential_scale="returns"`` (the default) Φ is
+multiplied by the spread of the labelled nodes' mean returns-to-go, so it lives in the units
+of the return it ranks; a number sets the scale by hand (1: the library's Φ, as
+:func:`dcnjax.shape`). ``config.scale`` multiplies F as in the trainer. Of the
+:class:`~dcnjax.ShapingConfig`, the trainer's advantage mix (``delta``, ``shaped_critic``) and
+``dcn_every`` do not apply (an agent here only sees a reward), and the graph's states are
+the observations (``graph_features="observation"``).
+
+Vector envs: the three autoreset modes of Gymnasium 1.x are handled. With ``NEXT_STEP`` (the
+default) the step after an episode's end only resets that env: it is no transition, shapes
+nothing (F = 0) and is left out of the graph; with ``SAME_STEP`` the true successor of a
+finished episode is ``info["final_obs"]``; with ``DISABLED`` a ``reset(options={"reset_mask":
+...})`` restarts the masked envs' states.
+
+:class:`DelayedReward` pays the accumulated reward every ``delay`` steps and at the episode's
+end (termination or truncation), exactly as :class:`dcnjax.envs.DelayedRewardWrapper` does on
+Brax, with the undelayed reward in ``info["true_reward"]``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Literal
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.training.acme import running_statistics, specs
+from gymnasium.vector import AutoresetMode
+
+from dcnjax import health, trainer, validation
+from dcnjax import graph as graph_lib
+from dcnjax import shaping as shaping_lib
+from dcnjax.advantages import gae
+from dcnjax.shaping import ShapingConfig
+
+#: What F is multiplied by besides ``config.scale``: "returns" (the spread of the labelled nodes'
+#: mean returns-to-go, refreshed at each fit) or a fixed number.
+PotentialScale = float | Literal["returns"]
+
+
+def _window_returns(config: ShapingConfig, gamma: float, state: trainer.ShapingState, s, s_next, window):
+    """Each transition's λ-return of the env's reward (λ = ``config.label_lambda``), whose
+    values are the graph's shrunk mean returns at the nodes of s and s' (0 on an empty graph):
+    the labels' return-to-go, bootstrapped at truncations and at the window's end."""
+    node_value = graph_lib.shrunk_means(state.graph, "return", config.label_prior)
+    v = node_value[graph_lib.assign_nodes(state.graph, s)]
+    v_next = node_value[graph_lib.assign_nodes(state.graph, s_next)]
+    return gae(window["reward"], v, v_next, window["terminated"], window["done"], gamma, config.label_lambda)[1]
+
+
+def _return_spread(config: ShapingConfig, graph: graph_lib.TransitionGraph) -> jax.Array:
+    """max − min of the labelled nodes' shrunk mean returns-to-go (0 with fewer than two)."""
+    values = graph_lib.shrunk_means(graph, "return", config.label_prior)
+    labelled = graph_lib.labelled_nodes(graph, "return", config.label_min_visits)
+    high = jnp.max(jnp.where(labelled, values, -jnp.inf))
+    low = jnp.min(jnp.where(labelled, values, jnp.inf))
+    return jnp.where(jnp.sum(labelled) > 1, high - low, 0.0)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "gamma", "optimizer", "potential_scale"))
+def refit(state: trainer.ShapingState, window: dict[str, jax.Array], fits: jax.Array, *, config: ShapingConfig,
+          gamma: float, optimizer: optax.GradientTransformation, potential_scale: PotentialScale):
+    """One fit on a window of transitions, time-major ``(T, E, ...)`` arrays ``obs``,
+    ``next_obs`` (true successors), ``reward``, ``terminated``, ``done`` and ``weight`` (0: a
+    reset step, left out): the graph's statistics (frozen after ``graph_freeze_iteration`` fits),
+    the labels' returns (:func:`_window_returns`), the graph update (Algorithm 1, line 4), the
+    operator (PageRank warm-started), ``dcn_steps`` Adam steps (line 7) and Φ at every node, scaled
+    by ``potential_scale``. Returns the new state (the old one if the fit is not healthy:
+    ``skipped`` 1) and the fit's diagnostics."""
+    weight = window["weight"]
+    updated = running_statistics.update(state.graph_statistics, window["obs"], weights=weight,
+                                        std_min_value=trainer.FEATURE_STD_MIN)
+    statistics = trainer.graph_statistics(config, state, updated, fits)
+    normalize = functools.partial(running_statistics.normalize, mean_std=statistics, max_abs_value=trainer.FEATURE_CLIP)
+    s, s_next = normalize(window["obs"]), normalize(window["next_obs"])
+    returns = _window_returns(config, gamma, state, s, s_next, window)
+    graph = graph_lib.add_transitions(state.graph, s, s_next, window["reward"], window["done"], returns, weight)
+    operator, pr = shaping_lib.graph_operator(graph, config, init=state.pagerank_pi)
+    params, opt_state, parts = shaping_lib.fit_network(
+        state.params, state.opt_state, optimizer, graph, operator, config.dcn_steps, config)
+    beta = shaping_lib.node_potentials(params, graph, config, operator=(operator, pr))
+    scale = _return_spread(config, graph) if potential_scale == "returns" else potential_scale
+    node_phi = trainer.controlled_potential(config, state, scale * beta)
+    fitted = state.replace(graph=graph, graph_statistics=statistics, params=params, opt_state=opt_state,
+                           pagerank_pi=pr.pi, node_phi=node_phi)
+    # The trainer's health rule (dcnjax.health): a window with a NaN/inf, or a fit that makes one
+    # or leaves PageRank unconverged, is discarded whole, and the agent keeps the last Φ.
+    converged = pr.residual <= config.pagerank.tol if config.pagerank.solver == "power" else True
+    ok = health.all_finite(window, fitted) & converged
+    nodes, next_nodes = graph_lib.assign_nodes(graph, s), graph_lib.assign_nodes(graph, s_next)
+    F = config.scale * shaping_lib.shaping_reward(node_phi[nodes], node_phi[next_nodes], gamma, window["terminated"])
+    kept = (weight > 0).reshape(-1)
+    flat_nodes = nodes.reshape(-1)
+    metrics = trainer.shaping_statistics(
+        config, graph, node_phi, jnp.where(kept, flat_nodes, flat_nodes[jnp.argmax(kept)]), parts, pr)
+    metrics.update(
+        potential_scale=jnp.asarray(scale, jnp.float32),
+        shaping_to_reward_std=_masked_std_ratio(F.reshape(-1), window["reward"].reshape(-1), kept),
+        transitions=graph.num_transitions,
+        skipped=(~ok).astype(jnp.float32),
+    )
+    return health.select(ok, fitted, state), metrics
+
+
+def _masked_std_ratio(x: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array:
+    """std(x) / std(y) over the entries where ``mask`` is set (NaN if y is constant there):
+    ``shaping_to_reward_std`` of the window's transitions."""
+    w = mask.astype(x.dtype)
+    n = jnp.maximum(jnp.sum(w), 1.0)
+    std = lambda z: jnp.sqrt(jnp.sum(w * (z - jnp.sum(w * z) / n) ** 2) / n)
+    sx, sy = std(x), std(y)
+    return jnp.where(sy > 0, sx / jnp.where(sy > 0, sy, 1.0), jnp.nan)
+
+
+@jax.jit
+def potentials(state: trainer.ShapingState, obs: jax.Array) -> jax.Array:
+    """Φ of each row of ``obs``, read at its node (states normalised as the graph's)."""
+    s = running_statistics.normalize(obs, state.graph_statistics, max_abs_value=trainer.FEATURE_CLIP)
+    return state.node_phi[graph_lib.assign_nodes(state.graph, s)]
+
+
+class GraphShaper:
+    """The host side of the shaping: a window of ``fit_every × num_envs`` transitions, refit
+    (:func:`refit`) each time it is full, and F for each step (see the module docstring).
+
+    Args:
+      obs_dim: size of the (vector) observations.
+      num_envs: environments stepped together (1 for a single env).
+      config: the shaping method (default: φ_DCN, the seed's Table 1).
+      gamma: the agent's discount γ, which F must use to leave the optimal policy unchanged.
+      fit_every: steps per env between fits (the window's length).
+      potential_scale: ``"returns"`` or a number (module docstring).
+      seed: PRNG seed of the graph's hyperplanes and the DCN's initial weights.
+
+    ``history`` holds each fit's diagnostics (floats): ``potential_return_spearman``,
+    ``shaping_to_reward_std``, ``potential_std``, ``labelled_node_fraction``, ``dcn_loss``, …
+    """
+
+    def __init__(self, obs_dim: int, num_envs: int, config: ShapingConfig | None = None, *, gamma: float = 0.99,
+                 fit_every: int = 2048, potential_scale: PotentialScale = "returns", seed: int = 0):
+        config = ShapingConfig() if config is None else config
+        if not isinstance(config, ShapingConfig):
+            raise TypeError(f"config must be a dcnjax.ShapingConfig, got {type(config).__name__}")
+        if config.graph_features != "observation":
+            raise ValueError(f"the Gymnasium wrappers' graph reads observations: graph_features must be 'observation', "
+                             f"got {config.graph_features!r}")
+        if config.graph_mode != "abstract":
+            raise ValueError("the Gymnasium wrappers build abstract graphs: graph_mode must be 'abstract' "
+                             "(a window's reset steps would break a trajectory graph's chains)")
+        validation.check_positive_int("obs_dim", obs_dim)
+        validation.check_positive_int("num_envs", num_envs)
+        validation.check_positive_int("fit_every", fit_every)
+        validation.check_unit_interval("gamma", gamma, closed_low=False)
+        if potential_scale != "returns" and not (isinstance(potential_scale, (int, float)) and 0 <= potential_scale < float("inf")):
+            raise ValueError(f"potential_scale must be 'returns' or a finite number >= 0, got {potential_scale!r}")
+        self.config, self.gamma, self.fit_every = config, float(gamma), fit_every
+        self.potential_scale = potential_scale if potential_scale == "returns" else float(potential_scale)
+        self.optimizer = optax.adam(config.dcn_learning_rate)
+        k_graph, k_dcn = jax.random.split(jax.random.key(seed))
+        statistics = running_statistics.init_state(specs.Array((obs_dim,), jnp.float32))
+        # As arrays (Brax's statistics hold a Python float), so that every fit's state has the
+        # first one's types and the fits share one program.
+        self.state = jax.tree.map(jnp.asarray, trainer.new_shaping_state(config, k_graph, k_dcn, statistics, self.optimizer))
+        shape = (fit_every, num_envs)
+        self._window = {
+            "obs": np.zeros(shape + (obs_dim,), np.float32), "next_obs": np.zeros(shape + (obs_dim,), np.float32),
+            "reward": np.zeros(shape, np.float32), "terminated": np.zeros(shape, bool),
+            "done": np.zeros(shape, bool), "weight": np.zeros(shape, np.float32),
+        }
+        self._t = 0
+        self.fits = 0
+        self.history: list[dict[str, float]] = []
+
+    def potential(self, obs) -> np.ndarray:
+        """Φ of observations ``(..., obs_dim)`` under the current fit (0 before the first)."""
+        obs = np.asarray(obs, np.float32)
+        return np.asarray(potentials(self.state, obs.reshape(-1, obs.shape[-1]))).reshape(obs.shape[:-1])
+
+    def step(self, obs, next_obs, reward, terminated, truncated, valid=None) -> np.ndarray:
+        """F for one step of every env, ``(num_envs,)``; the transitions join the window (the
+        fit runs when it is full, after F is computed). ``valid`` false marks a reset step: F = 0
+        and no transition. ``next_obs`` must be the true successor."""
+        terminated = np.asarray(terminated, bool)
+        valid = np.ones(terminated.shape, bool) if valid is None else np.asarray(valid, bool)
+        phi = self.potential(np.stack([obs, next_obs]))
+        F = self.config.scale * (self.gamma * np.where(terminated, 0.0, phi[1]) - phi[0])
+        row = {"obs": obs, "next_obs": next_obs, "reward": reward, "terminated": terminated & valid,
+               "done": terminated | np.asarray(truncated, bool) | ~valid, "weight": valid}
+        for name, value in row.items():
+            self._window[name][self._t] = value
+        self._t += 1
+        if self._t == self.fit_every:
+            self.fit()
+        return np.where(valid, F, 0.0)
+
+    def fit(self) -> dict[str, float]:
+        """Refit on the window so far (called when it is full) and start a new window."""
+        window = {name: jnp.asarray(x) for name, x in self._window.items()}
+        if self._t < self.fit_every:  # a partial window: its empty rows weigh 0
+            window["weight"] = window["weight"].at[self._t:].set(0.0)
+        self.state, metrics = refit(
+            self.state, window, jnp.asarray(self.fits, jnp.int32), config=self.config, gamma=self.gamma,
+            optimizer=self.optimizer, potential_scale=self.potential_scale)
+        self.fits += 1
+        self._t = 0
+        record = {"fit": self.fits, **{k: float(v) for k, v in metrics.items()}}
+        self.history.append(record)
+        return record
+
+
+def _vector_obs_dim(space: gymnasium.Space) -> int:
+    if not (isinstance(space, gymnasium.spaces.Box) and len(space.shape) == 1):
+        raise ValueError(f"the shaping's graph needs vector (Box) observations, got {space}; flatten them first "
+                         "(gymnasium.wrappers.FlattenObservation)")
+    return int(space.shape[0])
+
+
+class VectorDCNShaping(gymnasium.vector.VectorWrapper):
+    """Potential-based shaping of a Gymnasium vector env's reward by φ_DCN (or φ_GCN, with
+    ``ShapingConfig(operator="gcn")``): ``rewards + F``, F from :class:`GraphShaper` on the envs'
+    own experience. The keyword arguments are :class:`GraphShaper`'s; ``shaper`` is it.
+    ``infos["env_reward"]`` and ``infos["shaping_reward"]`` hold r and F (each with its ``_``
+    mask, all set)."""
+
+    def __init__(self, env: gymnasium.vector.VectorEnv, config: ShapingConfig | None = None, **kwargs):
+        super().__init__(env)
+        self.autoreset_mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
+        self.shaper = GraphShaper(_vector_obs_dim(env.single_observation_space), env.num_envs, config, **kwargs)
+        self._obs = None
+        self._resetting = np.zeros(env.num_envs, bool)
+
+    def reset(self, *, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        mask = (options or {}).get("reset_mask")
+        if mask is None or self._obs is None:
+            self._obs, self._resetting = np.array(obs, np.float32), np.zeros(self.num_envs, bool)
+        else:
+            mask = np.asarray(mask, bool)
+            self._obs[mask], self._resetting[mask] = np.asarray(obs, np.float32)[mask], False
+        return obs, infos
+
+    def step(self, actions):
+        if self._obs is None:
+            raise gymnasium.error.ResetNeeded("call reset() before step()")
+        obs, rewards, terminated, truncated, infos = self.env.step(actions)
+        next_obs = np.array(obs, np.float32)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and "final_obs" in infos:
+            ended = infos["_final_obs"]
+            next_obs[ended] = np.stack([infos["final_obs"][i] for i in np.flatnonzero(ended)])
+        valid = ~self._resetting
+        F = self.shaper.step(self._obs, next_obs, rewards, terminated, truncated, valid)
+        self._obs = np.array(obs, np.float32)
+        self._resetting = (terminated | truncated) if self.autoreset_mode == AutoresetMode.NEXT_STEP else self._resetting
+        infos = {**infos, "env_reward": np.array(rewards), "_env_reward": np.ones(self.num_envs, bool),
+                 "shaping_reward": F, "_shaping_reward": np.ones(self.num_envs, bool)}
+        return obs, rewards + F, terminated, truncated, infos
+
+
+class DCNShaping(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
+    """:class:`VectorDCNShaping` for a single env (its own graph): ``reward + F``, with
+    ``info["env_reward"]`` and ``info["shaping_reward"]``. The keyword arguments are
+    :class:`GraphShaper`'s; ``shaper`` is it."""
+
+    def __init__(self, env: gymnasium.Env, config: ShapingConfig | None = None, **kwargs):
+        gymnasium.utils.RecordConstructorArgs.__init__(self, config=config, **kwargs)  # env.spec can remake it
+        gymnasium.Wrapper.__init__(self, env)
+        self.shaper = GraphShaper(_vector_obs_dim(env.observation_space), 1, config, **kwargs)
+        self._obs = None
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._obs = np.asarray(obs, np.float32)[None]
+        return obs, info
+
+    def step(self, action):
+        if self._obs is None:
+            raise gymnasium.error.ResetNeeded("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        next_obs = np.asarray(obs, np.float32)[None]
+        F = float(self.shaper.step(self._obs, next_obs, [reward], [terminated], [truncated])[0])
+        self._obs = next_obs
+        return obs, float(reward) + F, terminated, truncated, {**info, "env_reward": float(reward), "shaping_reward": F}
+
+
+class DelayedReward(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
+    """The reward accumulated and paid every ``delay`` steps and at the episode's end (a
+    termination or a truncation), the counters restarting after every payout and at every
+    reset; ``info["true_reward"]`` is the step's undelayed reward (seed §5.3; the semantics of
+    :class:`dcnjax.envs.DelayedRewardWrapper`). Wrap it outside the time limit
+    (``gym.make``'s), so that truncations flush the reward. ``delay=1`` changes nothing."""
+
+    def __init__(self, env: gymnasium.Env, delay: int = 20):
+        validation.check_positive_int("delay", delay)
+        gymnasium.utils.RecordConstructorArgs.__init__(self, delay=delay)
+        gymnasium.Wrapper.__init__(self, env)
+        self.delay = delay
+        self._accumulated, self._steps = 0.0, 0
+
+    def reset(self, *, seed=None, options=None):
+        self._accumulated, self._steps = 0.0, 0
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._accumulated += float(reward)
+        self._steps += 1
+        paid = 0.0
+        if self._steps >= self.delay or terminated or truncated:
+            paid, self._accumulated, self._steps = self._accumulated, 0.0, 0
+        return obs, paid, terminated, truncated, {**info, "true_reward": float(reward)}

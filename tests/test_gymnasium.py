@@ -1,0 +1,300 @@
+"""dcnjax.gymnasium: the delayed reward (against the Brax wrapper), the shaping wrappers' reward,
+F's telescoping and its terminal/truncated ends, the vector autoreset modes, env_checker,
+make_vec, one compile per window shape, and what the fits' diagnostics say."""
+
+import warnings
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax import envs as brax_envs
+from gymnasium.utils.env_checker import check_env
+
+import dcnjax
+from dcnjax import envs as dcn_envs
+from dcnjax.gymnasium import DCNShaping, DelayedReward, GraphShaper, VectorDCNShaping, refit
+
+GAMMA = 0.9
+
+
+class Walk(gym.Env):
+    """A point x drifting by its action, observed with a noise feature; reward x. Terminates
+    when x > ``goal``, truncates after ``horizon`` steps (small, fast, and its return-to-go
+    grows with x, so a potential that has learned something orders states by x)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, horizon: int = 30, goal: float = 1.5):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.horizon, self.goal = horizon, goal
+
+    def _obs(self):
+        return np.array([self.x, self.np_random.normal()], np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.t = float(self.np_random.uniform(-1, 1)), 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.x += 0.2 * float(np.clip(action, -1, 1)[0]) + 0.05 * float(self.np_random.normal())
+        self.t += 1
+        terminated = self.x > self.goal
+        return self._obs(), float(self.x), bool(terminated), self.t >= self.horizon and not terminated, {}
+
+
+class Scripted(gym.Env):
+    """Rewards, terminations and truncations read off scripts, one entry per step."""
+
+    metadata = {"render_modes": []}
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, rewards, ends):
+        self.rewards, self.ends, self.t = rewards, ends, 0  # ends[t]: "", "terminated" or "truncated"
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        r, end = self.rewards[self.t], self.ends[self.t]
+        self.t += 1
+        return np.full(1, self.t, np.float32), r, end == "terminated", end == "truncated", {}
+
+
+class BraxScripted(brax_envs.Env):
+    """The same scripts as a Brax env (``done`` = termination or truncation, as Brax's
+    EpisodeWrapper reports it), for :class:`dcnjax.envs.DelayedRewardWrapper`."""
+
+    def __init__(self, rewards, ends):
+        self.rewards = jnp.asarray(rewards, jnp.float32)
+        self.dones = jnp.asarray([end != "" for end in ends], jnp.float32)
+
+    observation_size = 1
+    action_size = 1
+    backend = "jax"
+
+    def reset(self, rng):
+        zero = jnp.zeros(())
+        return brax_envs.State(pipeline_state=jnp.zeros((), jnp.int32), obs=jnp.zeros(1), reward=zero, done=zero,
+                               metrics={}, info={})
+
+    def step(self, state, action):
+        t = state.pipeline_state
+        return state.replace(pipeline_state=t + 1, reward=self.rewards[t], done=self.dones[t])
+
+
+def scripts(seed=0, steps=200):
+    rng = np.random.default_rng(seed)
+    rewards = rng.normal(size=steps).round(2).tolist()
+    ends = rng.choice(["", "terminated", "truncated"], size=steps, p=[0.9, 0.05, 0.05]).tolist()
+    return rewards, ends[:-1] + ["truncated"]  # the last episode ends too
+
+
+@pytest.mark.parametrize("delay", [1, 3, 20])
+def test_delayed_reward_pays_as_the_brax_wrapper(delay):
+    rewards, ends = scripts()
+    env = DelayedReward(Scripted(rewards, ends), delay)
+    env.reset(seed=0)
+    paid, true = [], []
+    for end in ends:
+        _, r, terminated, truncated, info = env.step(0)
+        paid.append(r)
+        true.append(info["true_reward"])
+        if terminated or truncated:
+            env.reset()
+    brax_env = dcn_envs.DelayedRewardWrapper(BraxScripted(rewards, ends), delay)
+    state, brax_paid = brax_env.reset(jax.random.PRNGKey(0)), []
+    for _ in ends:  # Brax's counters restart at each payout, and a payout ends every episode
+        state = brax_env.step(state, jnp.zeros(1))
+        brax_paid.append(float(state.reward))
+    np.testing.assert_allclose(paid, brax_paid, atol=1e-5)
+    np.testing.assert_allclose(true, rewards)
+    # What an episode is paid is what it earned; between payouts nothing is.
+    assert sum(paid) == pytest.approx(sum(rewards))
+    if delay > 1:
+        assert np.mean(np.asarray(paid) == 0) > 0.5
+
+
+def test_delayed_reward_restarts_its_counters_at_reset():
+    env = DelayedReward(Scripted([1.0] * 10, [""] * 10), delay=4)
+    env.reset()
+    assert [env.step(0)[1] for _ in range(3)] == [0.0, 0.0, 0.0]
+    env.reset()  # the 3 accumulated are dropped with the episode
+    assert [env.step(0)[1] for _ in range(4)] == [0.0, 0.0, 0.0, 4.0]
+
+
+def fitted_walk(fit_every=64, fits=3, potential_scale="returns", **config):
+    env = DCNShaping(Walk(), dcnjax.ShapingConfig(graph_nodes=16, label_min_visits=2, **config), gamma=GAMMA,
+                     fit_every=fit_every, potential_scale=potential_scale)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for _ in range(fit_every * fits):
+        *_, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    return env
+
+
+def test_the_shaped_reward_is_the_env_reward_plus_F():
+    env, plain = fitted_walk(), Walk()
+    obs, _ = env.reset(seed=3)
+    plain_obs, _ = plain.reset(seed=3)
+    for _ in range(20):
+        action = np.array([0.5], np.float32)
+        obs, reward, terminated, _, info = env.step(action)
+        plain_obs, plain_reward, *_ = plain.step(action)
+        np.testing.assert_array_equal(obs, plain_obs)  # observations untouched
+        assert info["env_reward"] == plain_reward
+        assert reward == pytest.approx(plain_reward + info["shaping_reward"])
+        if terminated:
+            break
+    assert any(env.shaper.history), "no fit ran"
+
+
+def test_F_telescopes_over_an_episode_and_is_zero_before_the_first_fit():
+    fresh = DCNShaping(Walk(), gamma=GAMMA, fit_every=10_000)
+    fresh.reset(seed=1)
+    assert fresh.step(np.ones(1, np.float32))[4]["shaping_reward"] == 0.0
+    env = fitted_walk(fit_every=200, fits=1)  # the next fit is 200 steps away: Φ stays fixed below
+    obs, _ = env.reset(seed=5)
+    s0, discounted, t = obs, 0.0, 0
+    while True:
+        obs, _, terminated, truncated, info = env.step(np.array([1.0], np.float32))
+        discounted += GAMMA**t * info["shaping_reward"]
+        t += 1
+        if terminated or truncated:
+            break
+    phi = lambda s: float(env.shaper.potential(s))
+    assert phi(s0) != 0.0
+    end = 0.0 if terminated else GAMMA**t * phi(obs)
+    assert discounted == pytest.approx(end - phi(s0), abs=1e-5)
+
+
+@pytest.mark.parametrize("end", ["terminated", "truncated"])
+def test_a_termination_ends_with_zero_potential_a_truncation_keeps_it(end):
+    shaper = fitted_walk().shaper
+    rng = np.random.default_rng(0)
+    for s, s_next in rng.normal(size=(4, 2, 1, 2)).astype(np.float32):
+        F = shaper.step(s, s_next, [0.0], [end == "terminated"], [end == "truncated"])
+        phi_s, phi_next = shaper.potential(s), shaper.potential(s_next)
+        assert phi_next != 0.0  # so the two cases differ
+        expected = -phi_s if end == "terminated" else GAMMA * phi_next - phi_s
+        np.testing.assert_allclose(F, expected, atol=1e-6)
+
+
+def test_the_potential_is_in_return_units_or_a_fixed_scale():
+    by_returns, unit = fitted_walk(), fitted_walk(potential_scale=1.0)
+    spread = by_returns.shaper.history[-1]["potential_scale"]
+    assert spread > 1.0  # x spans about [-1, 1.5]: returns-to-go spread over several units
+    assert unit.shaper.history[-1]["potential_scale"] == 1.0
+    np.testing.assert_allclose(np.asarray(by_returns.shaper.state.node_phi),
+                               spread * np.asarray(unit.shaper.state.node_phi), rtol=1e-4, atol=1e-6)
+    assert 0.0 <= float(unit.shaper.state.node_phi.min()) and float(unit.shaper.state.node_phi.max()) <= 1.0
+
+
+def test_the_fits_learn_a_potential_that_orders_states_by_return():
+    """The diagnostic that says the labels and the DCN carry information, with the negative
+    control of a potential shuffled across nodes."""
+    learned = fitted_walk(fits=4).shaper.history[-1]
+    shuffled = fitted_walk(fits=4, potential_control="shuffled").shaper.history[-1]
+    assert learned["potential_return_spearman"] > 0.7
+    assert shuffled["potential_return_spearman"] < 0.5
+    assert learned["shaping_to_reward_std"] > 0.05 and learned["labelled_node_fraction"] > 0.1
+
+
+def test_env_checker_passes_on_hopper_and_the_spec_remakes_the_wrappers():
+    env = DCNShaping(DelayedReward(gym.make("Hopper-v5"), delay=20), fit_every=64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "the environment is wrapped": expected of a wrapper
+        check_env(env, skip_render_check=True)
+    names = [w.name for w in env.spec.additional_wrappers]
+    assert names[-2:] == ["DelayedReward", "DCNShaping"]
+    remade = env.spec.make()
+    assert isinstance(remade, DCNShaping) and remade.shaper.fit_every == 64 and remade.env.delay == 20
+
+
+def test_next_step_autoreset_steps_shape_nothing_and_stay_out_of_the_graph():
+    envs = VectorDCNShaping(gym.vector.SyncVectorEnv([lambda: Walk(horizon=7) for _ in range(3)]),
+                            dcnjax.ShapingConfig(graph_nodes=16), fit_every=20, gamma=GAMMA)
+    envs.reset(seed=0)
+    resets, ended = 0, np.zeros(3, bool)
+    for _ in range(40):
+        _, reward, terminated, truncated, info = envs.step(np.ones((3, 1), np.float32) * 0.1)
+        resets += int(ended.sum())
+        np.testing.assert_array_equal(info["shaping_reward"][ended], 0.0)  # reset steps
+        np.testing.assert_array_equal(reward[ended], 0.0)
+        ended = terminated | truncated
+    assert resets > 5
+    assert envs.shaper.history[-1]["transitions"] == 40 * 3 - resets
+
+
+def test_same_step_autoreset_shapes_with_the_final_observation():
+    envs = VectorDCNShaping(
+        gym.vector.SyncVectorEnv([lambda: Walk(horizon=5) for _ in range(2)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP),
+        dcnjax.ShapingConfig(graph_nodes=16, label_min_visits=1), fit_every=10, gamma=GAMMA)
+    obs, _ = envs.reset(seed=0)
+    checked = 0
+    for _ in range(40):
+        previous, fits = obs, envs.shaper.fits
+        obs, _, terminated, truncated, info = envs.step(np.zeros((2, 1), np.float32))
+        if not fits or envs.shaper.fits != fits:  # F of this step was read with the Φ of now
+            continue
+        for i in np.flatnonzero(truncated):
+            final, phi = info["final_obs"][i], envs.shaper.potential
+            assert phi(final) != phi(obs[i])  # the reset observation would shape otherwise
+            assert info["shaping_reward"][i] == pytest.approx(float(GAMMA * phi(final) - phi(previous[i])), abs=1e-5)
+            checked += 1
+    assert checked >= 2
+    assert envs.shaper.history[-1]["transitions"] == 40 * 2  # every step is a transition
+
+
+def test_make_vec_with_the_delay_and_one_compile_per_window_shape():
+    before = refit._cache_size()
+    envs = VectorDCNShaping(
+        gym.make_vec("Pendulum-v1", num_envs=2, vectorization_mode="sync", wrappers=[lambda e: DelayedReward(e, 5)]),
+        dcnjax.ShapingConfig(graph_nodes=16, label_min_visits=2), fit_every=16)
+    envs.reset(seed=0)
+    envs.action_space.seed(0)
+    for _ in range(16 * 3):
+        envs.step(envs.action_space.sample())
+    assert len(envs.shaper.history) == 3
+    assert refit._cache_size() == before + 1  # three fits, one program
+    assert all(np.isfinite(envs.shaper.history[-1][k]) for k in ("dcn_loss", "potential_std", "potential_return_spearman"))
+
+
+def test_bad_inputs_are_refused():
+    with pytest.raises(ValueError, match="vector \\(Box\\) observations"):
+        DCNShaping(_ImageEnv())
+    with pytest.raises(ValueError, match="graph_mode must be 'abstract'"):
+        DCNShaping(Walk(), dcnjax.ShapingConfig(graph_mode="trajectory"))
+    with pytest.raises(ValueError, match="potential_scale"):
+        DCNShaping(Walk(), potential_scale=-1.0)
+    with pytest.raises(ValueError, match="fit_every"):
+        DCNShaping(Walk(), fit_every=0)
+    with pytest.raises(ValueError, match="delay"):
+        DelayedReward(Walk(), delay=0)
+    with pytest.raises(gym.error.ResetNeeded):
+        DCNShaping(Walk()).step(np.zeros(1, np.float32))
+
+
+class _ImageEnv(Walk):
+    def __init__(self):
+        super().__init__()
+        self.observation_space = gym.spaces.Box(0, 255, (8, 8, 3), np.uint8)
+
+
+def test_a_window_with_a_nan_is_discarded_and_the_last_potential_kept():
+    env = fitted_walk(fits=1)
+    shaper = env.shaper
+    phi_before = np.asarray(shaper.state.node_phi).copy()
+    bad = np.full((1, 2), np.nan, np.float32)
+    for t in range(shaper.fit_every):
+        shaper.step(bad if t == 5 else np.zeros((1, 2), np.float32), np.ones((1, 2), np.float32), [1.0], [False], [False])
+    assert shaper.history[-1]["skipped"] == 1.0 and shaper.history[0]["skipped"] == 0.0
+    np.testing.assert_array_equal(np.asarray(shaper.state.node_phi), phi_before)
+    assert np.isfinite(shaper.potential(np.zeros(2, np.float32)))
