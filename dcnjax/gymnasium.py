@@ -83,9 +83,14 @@ def _return_spread(config: ShapingConfig, graph: graph_lib.TransitionGraph) -> j
     return jnp.where(jnp.sum(labelled) > 1, high - low, 0.0)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "gamma", "optimizer", "potential_scale"))
+def dcn_optimizer(config: ShapingConfig) -> optax.GradientTransformation:
+    """The DCN's Adam (``config.dcn_learning_rate``), as the trainer's."""
+    return optax.adam(config.dcn_learning_rate)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "gamma", "potential_scale"))
 def refit(state: trainer.ShapingState, window: dict[str, jax.Array], fits: jax.Array, *, config: ShapingConfig,
-          gamma: float, optimizer: optax.GradientTransformation, potential_scale: PotentialScale):
+          gamma: float, potential_scale: PotentialScale):
     """One fit on a window of transitions, time-major ``(T, E, ...)`` arrays ``obs``,
     ``next_obs`` (true successors), ``reward``, ``terminated``, ``done`` and ``weight`` (0: a
     reset step, left out): the graph's statistics (frozen after ``graph_freeze_iteration`` fits),
@@ -103,7 +108,7 @@ def refit(state: trainer.ShapingState, window: dict[str, jax.Array], fits: jax.A
     graph = graph_lib.add_transitions(state.graph, s, s_next, window["reward"], window["done"], returns, weight)
     operator, pr = shaping_lib.graph_operator(graph, config, init=state.pagerank_pi)
     params, opt_state, parts = shaping_lib.fit_network(
-        state.params, state.opt_state, optimizer, graph, operator, config.dcn_steps, config)
+        state.params, state.opt_state, dcn_optimizer(config), graph, operator, config.dcn_steps, config)
     beta = shaping_lib.node_potentials(params, graph, config, operator=(operator, pr))
     scale = _return_spread(config, graph) if potential_scale == "returns" else potential_scale
     node_phi = trainer.controlled_potential(config, state, scale * beta)
@@ -181,12 +186,11 @@ class GraphShaper:
             raise ValueError(f"potential_scale must be 'returns' or a finite number >= 0, got {potential_scale!r}")
         self.config, self.gamma, self.fit_every = config, float(gamma), fit_every
         self.potential_scale = potential_scale if potential_scale == "returns" else float(potential_scale)
-        self.optimizer = optax.adam(config.dcn_learning_rate)
         k_graph, k_dcn = jax.random.split(jax.random.key(seed))
         statistics = running_statistics.init_state(specs.Array((obs_dim,), jnp.float32))
         # As arrays (Brax's statistics hold a Python float), so that every fit's state has the
         # first one's types and the fits share one program.
-        self.state = jax.tree.map(jnp.asarray, trainer.new_shaping_state(config, k_graph, k_dcn, statistics, self.optimizer))
+        self.state = jax.tree.map(jnp.asarray, trainer.new_shaping_state(config, k_graph, k_dcn, statistics, dcn_optimizer(config)))
         shape = (fit_every, num_envs)
         self._window = {
             "obs": np.zeros(shape + (obs_dim,), np.float32), "next_obs": np.zeros(shape + (obs_dim,), np.float32),
@@ -226,7 +230,7 @@ class GraphShaper:
             window["weight"] = window["weight"].at[self._t:].set(0.0)
         self.state, metrics = refit(
             self.state, window, jnp.asarray(self.fits, jnp.int32), config=self.config, gamma=self.gamma,
-            optimizer=self.optimizer, potential_scale=self.potential_scale)
+            potential_scale=self.potential_scale)
         self.fits += 1
         self._t = 0
         record = {"fit": self.fits, **{k: float(v) for k, v in metrics.items()}}

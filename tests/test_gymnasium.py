@@ -264,6 +264,9 @@ def test_make_vec_with_the_delay_and_one_compile_per_window_shape():
         envs.step(envs.action_space.sample())
     assert len(envs.shaper.history) == 3
     assert refit._cache_size() == before + 1  # three fits, one program
+    twin = GraphShaper(3, 2, dcnjax.ShapingConfig(graph_nodes=16, label_min_visits=2), fit_every=16)
+    twin.fit()
+    assert refit._cache_size() == before + 1  # and another shaper of the same shapes shares it
     assert all(np.isfinite(envs.shaper.history[-1][k]) for k in ("dcn_loss", "potential_std", "potential_return_spearman"))
 
 
