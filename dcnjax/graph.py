@@ -219,9 +219,11 @@ def add_transitions(
     adds zeros.
 
     ``weight``, shaped like ``reward`` (default all 1), scales what each transition adds: 0
-    leaves a row of a fixed-shape batch out (a padding row, or a vector env's reset step),
-    so the graph is the same as if it had never been passed. Trajectory graphs take 0/1 only:
-    a 0 row takes no node and cuts the links on both sides of it.
+    leaves a row of a fixed-shape batch out (a padding row, or a vector env's reset step), so
+    an abstract graph is the same as if it had never been passed; inside ``jit``, where the
+    finiteness checks do not run, even a NaN in such a row is never read. In a trajectory graph a row is in (weight > 0) or out: an out row still takes its
+    ring-buffer slot, but as no node (no visits, so no state is read there) and with the links
+    on both sides of it cut.
 
     Abstract mode: ``obs``/``next_obs`` of shape ``(..., d)`` with any leading batch axes,
     ``reward``/``done`` of shape ``(...)``; ``next_obs`` must be the true successor (the terminal
@@ -272,13 +274,17 @@ def add_transitions(
             reward_events=g.reward_events * g.decay,
             num_transitions=g.num_transitions * g.decay,
         )
+    def weighed(x):  # x · w, and 0 (not NaN · 0) where w is 0
+        w_x = w.reshape(w.shape + (1,) * (x.ndim - 1))
+        return jnp.where(w_x > 0, x * w_x, 0.0)
+
     return g.replace(
         counts=g.counts.at[src, dst].add(w),
         visits=g.visits.at[src].add(w),
-        feature_sum=g.feature_sum.at[src].add(flat_obs * w[:, None]),
-        reward_sum=g.reward_sum.at[src].add(flat_reward * w),
-        return_sum=g.return_sum.at[src].add(returns.reshape(-1) * w),
-        reward_events=g.reward_events.at[src].add((flat_reward != 0).astype(dtype) * w),
+        feature_sum=g.feature_sum.at[src].add(weighed(flat_obs)),
+        reward_sum=g.reward_sum.at[src].add(weighed(flat_reward)),
+        return_sum=g.return_sum.at[src].add(weighed(returns.reshape(-1))),
+        reward_events=g.reward_events.at[src].add(weighed((flat_reward != 0).astype(dtype))),
         num_transitions=g.num_transitions + jnp.sum(w),
     )
 

@@ -14,7 +14,7 @@ termination and kept at a time-limit truncation; ``info["env_reward"]`` is r and
 The potential comes from the wrapped env's own experience (:class:`GraphShaper`): every
 ``fit_every`` steps (per env) the window of transitions is added to the transition graph
 (states normalised by running statistics of their own, frozen after
-``config.graph_freeze_iteration`` fits; labels from each transition's discounted return-to-go
+``config.graph_freeze_iteration`` fits with ``graph_statistics="frozen"``, the default; labels from each transition's discounted return-to-go
 of r, bootstrapped at the window's end and at truncations by the graph's own mean return at the
 successor's node), then PageRank, the operator and ``config.dcn_steps`` Adam steps of the DCN
 run in one jitted program on JAX's default device, and Φ at every node is read off the new
@@ -83,11 +83,6 @@ def _return_spread(config: ShapingConfig, graph: graph_lib.TransitionGraph) -> j
     return jnp.where(jnp.sum(labelled) > 1, high - low, 0.0)
 
 
-def dcn_optimizer(config: ShapingConfig) -> optax.GradientTransformation:
-    """The DCN's Adam (``config.dcn_learning_rate``), as the trainer's."""
-    return optax.adam(config.dcn_learning_rate)
-
-
 @functools.partial(jax.jit, static_argnames=("config", "gamma", "potential_scale"))
 def refit(state: trainer.ShapingState, window: dict[str, jax.Array], fits: jax.Array, *, config: ShapingConfig,
           gamma: float, potential_scale: PotentialScale):
@@ -101,14 +96,14 @@ def refit(state: trainer.ShapingState, window: dict[str, jax.Array], fits: jax.A
     weight = window["weight"]
     updated = running_statistics.update(state.graph_statistics, window["obs"], weights=weight,
                                         std_min_value=trainer.FEATURE_STD_MIN)
-    statistics = trainer.graph_statistics(config, state, updated, fits)
+    statistics = trainer.graph_statistics(config, state, updated, fits + 1)  # fits 1 … N follow
     normalize = functools.partial(running_statistics.normalize, mean_std=statistics, max_abs_value=trainer.FEATURE_CLIP)
     s, s_next = normalize(window["obs"]), normalize(window["next_obs"])
     returns = _window_returns(config, gamma, state, s, s_next, window)
     graph = graph_lib.add_transitions(state.graph, s, s_next, window["reward"], window["done"], returns, weight)
     operator, pr = shaping_lib.graph_operator(graph, config, init=state.pagerank_pi)
     params, opt_state, parts = shaping_lib.fit_network(
-        state.params, state.opt_state, dcn_optimizer(config), graph, operator, config.dcn_steps, config)
+        state.params, state.opt_state, shaping_lib.dcn_optimizer(config), graph, operator, config.dcn_steps, config)
     beta = shaping_lib.node_potentials(params, graph, config, operator=(operator, pr))
     scale = _return_spread(config, graph) if potential_scale == "returns" else potential_scale
     node_phi = trainer.controlled_potential(config, state, scale * beta)
@@ -164,7 +159,8 @@ class GraphShaper:
       seed: PRNG seed of the graph's hyperplanes and the DCN's initial weights.
 
     ``history`` holds each fit's diagnostics (floats): ``potential_return_spearman``,
-    ``shaping_to_reward_std``, ``potential_std``, ``labelled_node_fraction``, ``dcn_loss``, …
+    ``shaping_to_reward_std`` (of the window's F under the new Φ), ``potential_std``,
+    ``labelled_node_fraction``, ``dcn_loss``, ``skipped``, …
     """
 
     def __init__(self, obs_dim: int, num_envs: int, config: ShapingConfig | None = None, *, gamma: float = 0.99,
@@ -190,7 +186,7 @@ class GraphShaper:
         statistics = running_statistics.init_state(specs.Array((obs_dim,), jnp.float32))
         # As arrays (Brax's statistics hold a Python float), so that every fit's state has the
         # first one's types and the fits share one program.
-        self.state = jax.tree.map(jnp.asarray, trainer.new_shaping_state(config, k_graph, k_dcn, statistics, dcn_optimizer(config)))
+        self.state = jax.tree.map(jnp.asarray, trainer.new_shaping_state(config, k_graph, k_dcn, statistics, shaping_lib.dcn_optimizer(config)))
         shape = (fit_every, num_envs)
         self._window = {
             "obs": np.zeros(shape + (obs_dim,), np.float32), "next_obs": np.zeros(shape + (obs_dim,), np.float32),
@@ -223,11 +219,21 @@ class GraphShaper:
             self.fit()
         return np.where(valid, F, 0.0)
 
+    def end_episodes(self, mask=None) -> None:
+        """Cut the window's episodes of the envs in ``mask`` (default all) at its last row: a
+        reset between steps ends them there, as a truncation, so that no label's return runs on
+        into the next episode."""
+        if self._t:
+            self._window["done"][self._t - 1] |= True if mask is None else np.asarray(mask, bool)
+
     def fit(self) -> dict[str, float]:
-        """Refit on the window so far (called when it is full) and start a new window."""
+        """Refit on the window so far (called when it is full; a partial window's episodes end
+        at its last row) and start a new window."""
+        if self._t < self.fit_every:  # the rest of a partial window holds the last one's rows
+            self.end_episodes()
+            for name, x in self._window.items():
+                x[self._t:] = 0
         window = {name: jnp.asarray(x) for name, x in self._window.items()}
-        if self._t < self.fit_every:  # a partial window: its empty rows weigh 0
-            window["weight"] = window["weight"].at[self._t:].set(0.0)
         self.state, metrics = refit(
             self.state, window, jnp.asarray(self.fits, jnp.int32), config=self.config, gamma=self.gamma,
             potential_scale=self.potential_scale)
@@ -262,6 +268,7 @@ class VectorDCNShaping(gymnasium.vector.VectorWrapper):
     def reset(self, *, seed=None, options=None):
         obs, infos = self.env.reset(seed=seed, options=options)
         mask = (options or {}).get("reset_mask")
+        self.shaper.end_episodes(mask)
         if mask is None or self._obs is None:
             self._obs, self._resetting = np.array(obs, np.float32), np.zeros(self.num_envs, bool)
         else:
@@ -299,6 +306,7 @@ class DCNShaping(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
+        self.shaper.end_episodes()
         self._obs = np.asarray(obs, np.float32)[None]
         return obs, info
 

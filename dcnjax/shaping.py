@@ -164,6 +164,11 @@ class ShapingConfig:
 DEFAULT_CONFIG = ShapingConfig()
 
 
+def dcn_optimizer(config: ShapingConfig = DEFAULT_CONFIG) -> optax.GradientTransformation:
+    """The DCN's optimiser: Adam at ``config.dcn_learning_rate`` (Algorithm 1, line 7)."""
+    return optax.adam(config.dcn_learning_rate)
+
+
 def graph_operator(
     graph: TransitionGraph, config: ShapingConfig = DEFAULT_CONFIG, *, init: jax.Array | None = None
 ) -> tuple[jax.Array, PageRankResult]:

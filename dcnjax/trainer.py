@@ -357,7 +357,7 @@ def make_trainer(
                           config.num_updates * config.update_epochs * config.num_minibatches),
         config.max_grad_norm,
     )
-    dcn_optimizer = optax.adam(shaping.dcn_learning_rate) if shaping is not None else None
+    dcn_optimizer = shaping_lib.dcn_optimizer(shaping) if shaping is not None else None
     num_iterations = config.num_iterations
     loss_fn = functools.partial(
         ppo.loss, actor=actor, clip_eps=config.clip_eps, value_coef=config.value_coef,

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax import envs as brax_envs
+from brax.training.acme import running_statistics
 from gymnasium.utils.env_checker import check_env
 
 import dcnjax
@@ -301,3 +302,74 @@ def test_a_window_with_a_nan_is_discarded_and_the_last_potential_kept():
     assert shaper.history[-1]["skipped"] == 1.0 and shaper.history[0]["skipped"] == 0.0
     np.testing.assert_array_equal(np.asarray(shaper.state.node_phi), phi_before)
     assert np.isfinite(shaper.potential(np.zeros(2, np.float32)))
+
+
+def numpy_returns(reward, terminated, done, gamma):
+    """Discounted returns-to-go over a window, cut at every episode end, bootstrapped with 0
+    (the value of an empty graph's nodes): the reference for the labels' returns."""
+    out, acc = np.zeros_like(reward), np.zeros(reward.shape[1])
+    for t in reversed(range(len(reward))):
+        acc = reward[t] + gamma * (1 - done[t]) * acc
+        out[t] = acc
+    return out
+
+
+def test_the_labels_returns_are_the_windows_discounted_returns_cut_at_episode_ends():
+    from dcnjax.gymnasium import _window_returns
+
+    shaper = GraphShaper(2, 2, dcnjax.ShapingConfig(graph_nodes=16), gamma=GAMMA, fit_every=6)
+    rng = np.random.default_rng(0)
+    reward = rng.normal(size=(6, 2)).astype(np.float32)
+    terminated = np.zeros((6, 2), bool)
+    terminated[2, 0] = True  # env 0 terminates at step 2 ...
+    done = terminated.copy()
+    done[3, 0] = True  # ... its step 3 is the reset step; env 1 truncates at step 4
+    done[4, 1] = True
+    obs = rng.normal(size=(6, 2, 2)).astype(np.float32)
+    window = {"reward": jnp.asarray(reward), "terminated": jnp.asarray(terminated), "done": jnp.asarray(done)}
+    returns = _window_returns(shaper.config, GAMMA, shaper.state, jnp.asarray(obs), jnp.asarray(obs), window)
+    np.testing.assert_allclose(returns, numpy_returns(reward, terminated, done, GAMMA), rtol=1e-5, atol=1e-6)
+
+
+def test_a_partial_fit_and_a_reset_end_the_windows_episodes():
+    def added_returns(tamper: bool, reset_between: bool) -> float:
+        """Σ of the returns a partial window of 3 steps (reward 1) adds to the graph."""
+        shaper = GraphShaper(2, 1, dcnjax.ShapingConfig(graph_nodes=16), gamma=GAMMA, fit_every=8)
+        step = lambda: shaper.step(np.zeros((1, 2), np.float32), np.ones((1, 2), np.float32), [1.0], [False], [False])
+        for _ in range(8):
+            step()  # a full window, fitted; its rows stay behind in the buffer
+        before = float(shaper.state.graph.return_sum.sum())
+        for t in range(3):
+            if reset_between and t == 2:
+                shaper.end_episodes()  # what the wrappers' reset() calls
+            step()
+        if tamper:  # what the last window left in the rows the partial one does not fill
+            shaper._window["reward"][3:], shaper._window["obs"][3:] = 100.0, np.nan
+        graph = shaper.state.graph  # V: the graph's value of the successors' node before the fit
+        shaper.fit()
+        assert shaper.history[-1]["skipped"] == 0.0
+        successor = running_statistics.normalize(jnp.ones((1, 2)), shaper.state.graph_statistics, max_abs_value=10.0)
+        value = float(dcnjax.graph.shrunk_means(graph, "return", 10.0)[dcnjax.assign_nodes(graph, successor)][0])
+        return float(shaper.state.graph.return_sum.sum()) - before, value
+
+    (tampered, _), (plain, V), (cut, _) = (added_returns(True, False), added_returns(False, False),
+                                           added_returns(False, True))
+    assert tampered == pytest.approx(plain, rel=1e-6)
+    # Rows 0, 1, 2 return 1 + γ + γ² + γ³V, 1 + γ + γ²V, 1 + γV (V bootstraps the window's end);
+    # a reset before row 2 makes row 1's 1 + γV, so row 0's 1 + γ + γ²V.
+    assert V != 0 and plain - cut == pytest.approx(GAMMA + GAMMA**2 - V * GAMMA * (1 - GAMMA**2), rel=1e-4)
+
+
+def test_disabled_autoreset_restarts_the_masked_envs():
+    envs = VectorDCNShaping(
+        gym.vector.SyncVectorEnv([lambda: Walk(horizon=6) for _ in range(2)], autoreset_mode=gym.vector.AutoresetMode.DISABLED),
+        dcnjax.ShapingConfig(graph_nodes=16), fit_every=10, gamma=GAMMA)
+    obs, _ = envs.reset(seed=0)
+    for _ in range(30):
+        obs, _, terminated, truncated, _ = envs.step(np.zeros((2, 1), np.float32))
+        ended = terminated | truncated
+        if ended.any():
+            restarted, _ = envs.reset(options={"reset_mask": ended})
+            np.testing.assert_array_equal(envs._obs[ended], restarted[ended])  # the new episodes' states
+            np.testing.assert_array_equal(envs._obs[~ended], obs[~ended])
+    assert envs.shaper.history[-1]["transitions"] == 30 * 2  # every step is a transition

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from gymnasium import spaces as gym_spaces
 
 from dcnjax import gymnasium_mujoco as gm
 from dcnjax import arms, study, trainer
@@ -46,6 +47,15 @@ def test_mapped_envs_observe_as_gymnasium(name):
 def test_unmapped_envs_observe_otherwise(name):
     """The negative control: the check fails where the layouts differ (here the sizes)."""
     assert name in gm.UNMAPPED and gm.observation_difference(name) == float("inf")
+
+
+def test_actions_reach_gymnasium_scaled_only_where_brax_scales_them():
+    box = gym_spaces.Box(-3.0, 3.0, (1,), np.float32)
+    np.testing.assert_allclose(gm.gymnasium_action(np.array([1.0]), box, rescale=True), [3.0])
+    np.testing.assert_allclose(gm.gymnasium_action(np.array([-0.5]), box, rescale=True), [-1.5])
+    np.testing.assert_allclose(gm.gymnasium_action(np.array([0.5]), box, rescale=False), [0.5])
+    np.testing.assert_allclose(gm.gymnasium_action(np.array([5.0]), box, rescale=False), [3.0])  # clipped
+    assert gm.COUNTERPARTS["inverted_pendulum"].rescale_action and not gm.COUNTERPARTS["hopper"].rescale_action
 
 
 # ---- a tiny study, restored and played ------------------------------------------------------------
