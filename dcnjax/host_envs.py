@@ -210,6 +210,12 @@ def _no_games() -> FinishedEpisodes:
     return FinishedEpisodes(zero, zero, zero)
 
 
+def step_keys(key: jax.Array, unroll_length: int) -> jax.Array:
+    """The keys a rollout's steps act with, one per step: the schedule :func:`collect` and
+    :class:`HostLoop` share, so that both ways of stepping train the same runs."""
+    return jax.random.split(key, unroll_length)
+
+
 def collect(
     env: HostVectorEnv,
     actor: ActorCritic,
@@ -223,7 +229,7 @@ def collect(
 ) -> tuple[HostEnvState, RunningReturns, FinishedEpisodes, Rollout]:
     """The rollout of :func:`dcnjax.rollout.collect`'s signature for a :class:`HostVectorEnv`:
     ``unroll_length`` steps, each a callback to the host envs (step ``t`` acts with
-    ``jax.random.split(key, unroll_length)[t]``)."""
+    ``step_keys(key, unroll_length)[t]``)."""
 
     def step(carry, k):
         state, running, finished = carry
@@ -234,8 +240,8 @@ def collect(
         running, finished, entry = record(running, finished, state.obs, act.raw_action, act.log_prob, out)
         return (next_state, running, finished), entry
 
-    keys = jax.random.split(key, unroll_length)
-    (env_state, running, finished), traj = jax.lax.scan(step, (env_state, running, _no_games()), keys)
+    (env_state, running, finished), traj = jax.lax.scan(
+        step, (env_state, running, _no_games()), step_keys(key, unroll_length))
     return env_state, running, finished, traj
 
 
@@ -292,7 +298,7 @@ class HostLoop:
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
         self._act = jax.jit(jax.vmap(actor.act))
-        self._step_keys = jax.jit(jax.vmap(lambda key: jax.random.split(iteration_keys(key)[1], self.unroll)))
+        self._step_keys = jax.jit(jax.vmap(lambda key: step_keys(iteration_keys(key)[1], self.unroll)))
 
     def init(self, keys, arms=None):
         return self._init(keys, arms)
