@@ -11,11 +11,12 @@ The import graph is read from the sources with ``ast``: every import, at the top
 inside a function (a lazy import closes a loop as surely, once it runs), plus the package
 ``__init__`` that importing a module of another package runs. The unit checks on made-up graphs
 show that the checks fail on the loops this layout broke. The slow test imports every module
-alone in a fresh interpreter.
+alone: a fresh interpreter imports the third-party packages all of them import (never dcnjax)
+and forks a child per module, which imports that one module; a made-up package shows that it
+names a module that imports only after another.
 """
 
 import ast
-import concurrent.futures
 import os
 import subprocess
 import sys
@@ -183,14 +184,65 @@ def test_the_graph_reads_lazy_imports_and_package_inits(tmp_path):
 
 # ---- every module alone ------------------------------------------------------------------------
 
+#: Imported once before the children fork: third-party packages that every dcnjax module imports
+#: anyway, top-level only, so a child sees what its own ``import jax`` would give it. Nothing of
+#: dcnjax is imported before a child does.
+PRELOADED = ("numpy", "jax", "brax")
+
+#: The fresh interpreter's script: import PRELOADED, then fork a child per module (as many at once
+#: as there are cores) that imports that module alone and exits; print a last line naming those
+#: that failed.
+FORK_EACH = r"""
+import importlib, os, sys, traceback
+for name in sys.argv[1].split(","):
+    importlib.import_module(name)
+assert not [m for m in sys.modules if m.split(".")[0] == "dcnjax"]
+names, running, failed = sys.argv[2:], {}, []
+while names or running:
+    if names and len(running) < (os.cpu_count() or 1):
+        name = names.pop()
+        pid = os.fork()
+        if pid == 0:
+            try:
+                importlib.import_module(name)
+            except BaseException:
+                print(f"--- import {name} failed:", file=sys.stderr)
+                traceback.print_exc()
+                sys.stderr.flush()
+                os._exit(1)
+            os._exit(0)
+        running[pid] = name
+    else:
+        pid, status = os.wait()
+        if status:
+            failed.append(running[pid])
+        del running[pid]
+print("failed:", ",".join(sorted(failed)))
+"""
+
+
 @pytest.mark.slow
 def test_every_module_imports_alone_in_a_fresh_interpreter():
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    run = subprocess.run([sys.executable, "-c", FORK_EACH, ",".join(PRELOADED), *sorted(modules())], cwd=ROOT,
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.splitlines()[-1] == "failed: ", (run.stdout, run.stderr[-5000:])
 
-    def alone(name: str) -> tuple[str, subprocess.CompletedProcess]:
-        return name, subprocess.run([sys.executable, "-c", f"import {name}"], cwd=ROOT, env=env,
-                                    capture_output=True, text=True, timeout=600)
 
-    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        failed = {name: run.stderr[-1500:] for name, run in pool.map(alone, sorted(modules())) if run.returncode}
-    assert not failed, failed
+def test_a_module_that_imports_only_after_another_is_named(tmp_path):
+    """The negative control: ``late`` reads ``pkg.helper`` having imported only ``pkg``, which
+    works in one interpreter after ``good`` has imported ``pkg.helper``, and fails alone."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "helper.py").write_text("X = 1\n")
+    (pkg / "good.py").write_text("import pkg.helper\n")
+    (pkg / "late.py").write_text("import pkg\n\nY = pkg.helper.X\n")
+    in_order = subprocess.run([sys.executable, "-c", "import pkg.good, pkg.late"], cwd=tmp_path,
+                              capture_output=True, text=True)
+    assert in_order.returncode == 0, in_order.stderr
+    run = subprocess.run([sys.executable, "-c", FORK_EACH, "numpy", "pkg.good", "pkg.helper", "pkg.late"],
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(tmp_path)}, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines()[-1] == "failed: pkg.late" and "--- import pkg.late failed" in run.stderr
