@@ -114,12 +114,12 @@ def grouped(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
     return groups
 
 
-#: What a run is scored by (:func:`score`): its final return (the last evaluation), the area
-#: under its evaluation curve (the mean of its evaluations), the training episodes' return.
-SCORES: tuple[str, ...] = ("final_return", "eval_auc", "final_train_return")
-#: The scores' names in table headers.
+#: What a run is scored by (:func:`score`), with each score's name in table headers: its final
+#: return (the last evaluation), the area under its evaluation curve (the mean of its
+#: evaluations), the training episodes' return.
 SCORE_LABELS: dict[str, str] = {"final_return": "final return", "eval_auc": "area under the curve",
                                 "final_train_return": "training episodes"}
+SCORES: tuple[str, ...] = tuple(SCORE_LABELS)
 
 
 def score(record: dict, field: str = "final_return") -> float:
