@@ -3,6 +3,7 @@
     pip install -e '.[examples]'
     python examples/sb3_delayed_hopper.py                                   # 1 seed, 100k steps per run, 5 runs
     python examples/sb3_delayed_hopper.py --seeds 100 101 102 103 104 105 --workers 2 --out sb3.jsonl
+    python examples/sb3_delayed_hopper.py --seeds 100 101 102 103 104 105 --workers 2 --out sb3.jsonl --resume  # after a stop
     python examples/sb3_delayed_hopper.py --env-id HalfCheetah-v5 --runs PPO "PPO + φ_DCN"
     python examples/sb3_delayed_hopper.py --total-steps 512 --n-steps 256 --eval-episodes 1   # a smoke run
 
@@ -18,7 +19,8 @@ shuffled Φ keeps Φ's values but not their order. Each final policy plays ``--e
 episodes of the undelayed env with deterministic actions. The tables give the mean and IQM of
 the true return over seeds with 95% bootstrap CIs, the probability that the φ_DCN run of a seed
 beats each other run, the share of the delay gap it recovers, every seed, and what the shaped
-runs' last fits' diagnostics say.
+runs' last fits' diagnostics say. Each run's record is appended to ``--out`` as the run ends, so an
+interrupted invocation loses only the runs in flight: ``--resume`` trains the runs the file lacks.
 """
 
 from __future__ import annotations
@@ -74,7 +76,9 @@ class Args:
     workers: int = 1
     """Processes training runs side by side (each PyTorch on one thread)."""
     out: Path | None = None
-    """Append one JSON record per run here."""
+    """Append one JSON record per run here, each as its run finishes."""
+    resume: bool = False
+    """Keep the runs ``--out`` already holds for these settings and train only the others."""
 
 
 def make_env(args: Args, run: Run, seed: int) -> gym.Env:
@@ -122,8 +126,8 @@ def summary(records: list[dict]) -> str:
     for run in names:
         cells = [tables.estimate_cell(returns[run], statistic) for statistic in ("mean", "iqm")]
         fits = [r["fits"][-1] for r in records if r["run"] == run and r["fits"]]
-        diag = [f"{np.nanmean([f[k] for f in fits]):.2f}" if fits else "–"
-                for k in ("potential_return_spearman", "shaping_to_reward_std")]
+        values = [np.array([f[k] for f in fits], dtype=float) for k in ("potential_return_spearman", "shaping_to_reward_std")]
+        diag = [f"{np.nanmean(v):.2f}" if np.isfinite(v).any() else "–" for v in values]  # a constant Φ ranks nothing: no Spearman
         rows.append(f"| {run} | {len(returns[run])} | {cells[0]} | {cells[1]} | {diag[0]} | {diag[1]} |")
     text = "\n".join(rows) + "\n"
     seeds = sorted({r["seed"] for r in records})
@@ -148,23 +152,54 @@ def summary(records: list[dict]) -> str:
     return text
 
 
+def settings(args: Args) -> dict:
+    """What makes two records of a run and seed the same measurement."""
+    return {"env_id": args.env_id, "total_steps": args.total_steps, "delay": args.delay, "n_steps": args.n_steps,
+            "eval_episodes": args.eval_episodes}
+
+
+def recorded(args: Args) -> dict[tuple[str, int], dict]:
+    """The records ``--out`` holds for these settings, by (run, seed)."""
+    if args.out is None or not args.out.exists():
+        return {}
+    same = settings(args)
+    records = (json.loads(line) for line in args.out.read_text(encoding="utf-8").splitlines() if line.strip())
+    return {(r["run"], r["seed"]): r for r in records if all(r.get(k) == v for k, v in same.items())}
+
+
+def trained(args: Args, jobs: list[tuple[str, int]]):
+    """Train the jobs, yielding each run's record as it finishes (in any order with workers)."""
+    if args.workers > 1 and len(jobs) > 1:
+        context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked JAX or PyTorch
+        with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=context) as pool:
+            for future in concurrent.futures.as_completed([pool.submit(train, args, *job) for job in jobs]):
+                yield future.result()
+    else:
+        for job in jobs:
+            yield train(args, *job)
+
+
 def main(args: Args) -> list[dict]:
     unknown = [run for run in args.runs if run not in RUNS]
     if unknown:
         raise SystemExit(f"error: unknown run(s) {unknown}; valid: {', '.join(RUNS)}")
     jobs = [(run, seed) for seed in args.seeds for run in args.runs]
-    if args.workers > 1:
-        context = multiprocessing.get_context("spawn")  # fresh interpreters: no forked JAX or PyTorch
-        with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=context) as pool:
-            records = list(pool.map(train, [args] * len(jobs), *zip(*jobs)))
-    else:
-        records = [train(args, run, seed) for run, seed in jobs]
-    if args.out is not None:
-        info = {"command": provenance.command_line(), **provenance.environment_info(),
-                "total_steps": args.total_steps, "delay": args.delay, "env_id": args.env_id}
-        with open(args.out, "a", encoding="utf-8") as f:
-            for record in records:
-                f.write(json.dumps({**record, **info}) + "\n")
+    done = {job: record for job, record in recorded(args).items() if job in jobs}
+    if done and not args.resume:
+        raise SystemExit(f"error: {args.out} already holds {len(done)} of these runs with these settings; "
+                         "--resume trains only the others")
+    todo = [job for job in jobs if job not in done]
+    if done:
+        print(f"{len(done)} of {len(jobs)} runs already in {args.out}; training the other {len(todo)}", flush=True)
+    info = {"command": provenance.command_line(), **provenance.environment_info(), **settings(args)}
+    for count, record in enumerate(trained(args, todo), 1):
+        done[record["run"], record["seed"]] = record = {**record, **info}
+        if args.out is not None:
+            with open(args.out, "a", encoding="utf-8") as f:
+                f.write(json.dumps(record) + "\n")
+        print(f"[{count}/{len(todo)}] {record['run']}, seed {record['seed']}: true return {record['true_return']:.1f} "
+              f"({record['seconds']:.0f} s)", flush=True)
+    records = [done[job] for job in jobs]
     print(f"{args.env_id}, reward delayed by {args.delay}, {args.total_steps:,} steps per run, seeds {list(args.seeds)}, "
           f"true return of the final deterministic policy over {args.eval_episodes} episodes")
     print(summary(records))

@@ -39,3 +39,40 @@ def test_sb3_ppo_on_delayed_hopper_with_the_shaping_and_its_controls(capsys, tmp
     assert [json.loads(line)["run"] for line in out.read_text().splitlines()] == [r["run"] for r in records]
     with pytest.raises(SystemExit, match="unknown run"):
         example.main(example.Args(runs=("PPO + ψ",)))
+
+
+def test_records_are_written_as_runs_end_and_resume_trains_only_the_missing(monkeypatch, tmp_path, capsys):
+    example = load("sb3_delayed_hopper")
+    out = tmp_path / "sb3.jsonl"
+    tiny = dict(total_steps=256, n_steps=128, eval_episodes=1, out=out, seeds=(3,))
+    trained, train = [], example.train
+
+    def spy(args, run, seed):  # main looks train up in the module: count what it trains
+        trained.append((run, seed))
+        if len(trained) == 2 and not args.resume:
+            raise KeyboardInterrupt  # the invocation is stopped during its second run
+        return train(args, run, seed)
+
+    monkeypatch.setattr(example, "train", spy)
+    with pytest.raises(KeyboardInterrupt):
+        example.main(example.Args(runs=("PPO", "PPO, undelayed", "PPO + constant Φ"), **tiny))
+    first = out.read_text().splitlines()
+    assert [json.loads(line)["run"] for line in first] == ["PPO"]  # the run that ended is on disk
+    assert json.loads(first[0])["n_steps"] == 128 and json.loads(first[0])["eval_episodes"] == 1
+
+    with pytest.raises(SystemExit, match="already holds 1 of these runs.*--resume"):  # nothing is trained twice
+        example.main(example.Args(runs=("PPO", "PPO, undelayed"), **tiny))
+    assert out.read_text().splitlines() == first
+
+    trained.clear()
+    records = example.main(example.Args(runs=("PPO", "PPO, undelayed", "PPO + constant Φ"), resume=True, **tiny))
+    assert trained == [("PPO, undelayed", 3), ("PPO + constant Φ", 3)]
+    lines = out.read_text().splitlines()
+    assert lines[0] == first[0] and [json.loads(line)["run"] for line in lines[1:]] == ["PPO, undelayed", "PPO + constant Φ"]
+    assert records[0] == json.loads(first[0]) and [r["run"] for r in records] == ["PPO", "PPO, undelayed", "PPO + constant Φ"]
+    assert "1 of 3 runs already in" in capsys.readouterr().out
+
+    # Records of other settings are not these runs: a longer budget trains its own.
+    trained.clear()
+    example.main(example.Args(**{**tiny, "total_steps": 384}, runs=("PPO",)))
+    assert trained == [("PPO", 3)]
