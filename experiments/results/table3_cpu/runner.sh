@@ -10,6 +10,13 @@
 #
 # Outputs: $RUNS/<env>{,_constant,_shuffled}/ (copy results.jsonl, study.json and run.log here
 # when an arm finishes) and $RUNS/<name>.log. Python is the one on PATH (activate the venv first).
+#
+# LANES=2 (the default) runs the two controls, one after the other, beside the main invocation;
+# LANES=1 runs the three one after another (as hopper ran). On this 2-core machine one training
+# program keeps about one core busy (XLA:CPU runs the MJX step's small ops one at a time): with
+# one lane the second core sat 43% idle (top), and a second one-core job beside halfcheetah's
+# φ_DCN did not slow it measurably (1.79-1.86 s per iteration alone over its first 200, 1.47-1.78
+# over each hundred of 500-1100 without an evaluation, with another job beside it).
 set -u
 WORKTREE=$(cd "${WORKTREE:?the worktree at e1fd7b9}" && pwd)
 RUNS=$(cd "${RUNS:?the folder of the outputs and envs.txt}" && pwd)
@@ -27,9 +34,12 @@ run() {  # run <out> <flags...>
 }
 finished() { [ -f "$RUNS/$1/done" ] && [ -f "$RUNS/$1_constant/done" ] && [ -f "$RUNS/$1_shuffled/done" ]; }
 while env=$(grep -v '^#' "$RUNS/envs.txt" | while read -r e; do finished "$e" || { echo "$e"; break; }; done) && [ -n "$env" ]; do
-  run "$RUNS/$env" --envs "$env" --methods none gcn dcn --undelayed-ppo >> "$RUNS/$env.log" 2>&1 || true
-  run "$RUNS/${env}_constant" --envs "$env" --methods dcn --shaping.potential-control constant >> "$RUNS/${env}_constant.log" 2>&1 || true
-  run "$RUNS/${env}_shuffled" --envs "$env" --methods dcn --shaping.potential-control shuffled >> "$RUNS/${env}_shuffled.log" 2>&1 || true
+  main() { run "$RUNS/$env" --envs "$env" --methods none gcn dcn --undelayed-ppo >> "$RUNS/$env.log" 2>&1 || true; }
+  controls() {
+    run "$RUNS/${env}_constant" --envs "$env" --methods dcn --shaping.potential-control constant >> "$RUNS/${env}_constant.log" 2>&1 || true
+    run "$RUNS/${env}_shuffled" --envs "$env" --methods dcn --shaping.potential-control shuffled >> "$RUNS/${env}_shuffled.log" 2>&1 || true
+  }
+  if [ "${LANES:-2}" = 1 ]; then main; controls; else main & controls; wait; fi
   finished "$env" || { echo "$env failed"; break; }
 done
 echo "runner finished $(date -Is)"
