@@ -32,13 +32,15 @@ run() {  # run <out> <flags...>
       --eval-envs 16 --checkpoint-every 25 --out "$out" $resume "$@" && touch "$out/done"
   echo "=== $(date -Is) end $out rc=$?"
 }
+main() {  # the env in $env: its four arms
+  run "$RUNS/$env" --envs "$env" --methods none gcn dcn --undelayed-ppo >> "$RUNS/$env.log" 2>&1 || true
+}
+controls() {  # its two controls, one after the other
+  run "$RUNS/${env}_constant" --envs "$env" --methods dcn --shaping.potential-control constant >> "$RUNS/${env}_constant.log" 2>&1 || true
+  run "$RUNS/${env}_shuffled" --envs "$env" --methods dcn --shaping.potential-control shuffled >> "$RUNS/${env}_shuffled.log" 2>&1 || true
+}
 finished() { [ -f "$RUNS/$1/done" ] && [ -f "$RUNS/$1_constant/done" ] && [ -f "$RUNS/$1_shuffled/done" ]; }
 while env=$(grep -v '^#' "$RUNS/envs.txt" | while read -r e; do finished "$e" || { echo "$e"; break; }; done) && [ -n "$env" ]; do
-  main() { run "$RUNS/$env" --envs "$env" --methods none gcn dcn --undelayed-ppo >> "$RUNS/$env.log" 2>&1 || true; }
-  controls() {
-    run "$RUNS/${env}_constant" --envs "$env" --methods dcn --shaping.potential-control constant >> "$RUNS/${env}_constant.log" 2>&1 || true
-    run "$RUNS/${env}_shuffled" --envs "$env" --methods dcn --shaping.potential-control shuffled >> "$RUNS/${env}_shuffled.log" 2>&1 || true
-  }
   if [ "${LANES:-2}" = 1 ]; then main; controls; else main & controls; wait; fi
   finished "$env" || { echo "$env failed"; break; }
 done
