@@ -100,7 +100,10 @@ def plot_diagnostics(records: list[dict], path: Path) -> None:
                 if not runs:
                     continue
                 x = np.asarray(runs[0]["env_steps"], np.float64)
-                y = np.nanmean(np.array([r["metrics"][name] for r in runs], np.float64), axis=0)
+                values = np.array([r["metrics"][name] for r in runs], np.float64)
+                defined = np.isfinite(values).any(axis=0)  # a constant Φ's Spearman never is
+                y = np.full(len(x), np.nan)
+                y[defined] = np.nanmean(values[:, defined], axis=0)
                 ax.plot(x[1:], y[1:], label=m)  # the first iteration is the warm-up
             ax.axhline(goal, color="gray", linestyle="--", linewidth=0.8)
             ax.set_title(f"{env}: {name}", fontsize=9)

@@ -1,5 +1,7 @@
 """dcnjax.studies.figures: the curves and diagnostics figures are written as PNGs from records alone."""
 
+import warnings
+
 import numpy as np
 
 from dcnjax.rl import diagnostics
@@ -30,3 +32,19 @@ def test_curves_and_diagnostics_are_pngs_and_differ_with_the_data(tmp_path):
     figures.plot_curves(records(envs=("hopper",)), tmp_path / "one.png")  # one panel: another figure
     assert (tmp_path / "one.png").read_bytes() != curves
     assert not list(tmp_path.glob(".*tmp*"))  # written atomically: no temporary file left
+
+
+def test_diagnostics_plot_an_undefined_metric_without_a_warning(tmp_path):
+    """A constant Φ's Spearman is NaN at every iteration, and one arm's metric may be undefined at
+    some iterations only: nothing is drawn there, and nothing warns (numpy's empty-slice mean did)."""
+    recs = records(methods=("dcn",)) + [{**r, "arm": "φ_DCN · constant"} for r in records(methods=("dcn",))]
+    for r in recs:
+        r["metrics"] = dict(r["metrics"])
+        if "arm" in r:
+            r["metrics"]["potential_return_spearman"] = [float("nan")] * 6
+        else:
+            r["metrics"]["potential_return_spearman"] = [0.5, 0.5, float("nan"), 0.5, 0.5, 0.5]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        figures.plot_diagnostics(recs, tmp_path / "diagnostics.png")
+    assert (tmp_path / "diagnostics.png").read_bytes()[:8] == PNG
