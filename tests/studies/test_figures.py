@@ -38,8 +38,7 @@ def test_diagnostics_plot_an_undefined_metric_without_a_warning(tmp_path):
     """A constant Φ's Spearman is NaN at every iteration, and one arm's metric may be undefined at
     some iterations only: nothing is drawn there, and nothing warns (numpy's empty-slice mean did)."""
     recs = records(methods=("dcn",)) + [{**r, "arm": "φ_DCN · constant"} for r in records(methods=("dcn",))]
-    for r in recs:
-        r["metrics"] = dict(r["metrics"])
+    for r in recs:  # each records() call builds its own dicts: nothing shared to copy
         if "arm" in r:
             r["metrics"]["potential_return_spearman"] = [float("nan")] * 6
         else:
