@@ -36,7 +36,8 @@ PROGRAM = textwrap.dedent("""
     for method in ("none", "dcn"):
         cfg = FAST.with_method(method)
         key = jax.random.PRNGKey(7)
-        one_state, one = jax.jit(trainer.make_train(cfg))(key)
+        train_one = jax.jit(trainer.make_train(cfg))  # compiled once, run for two keys
+        one_state, one = train_one(key)
         mesh = devices.env_mesh(4)
         many_state, many = jax.jit(trainer.make_train(cfg, mesh=mesh))(key)
         # The environments really are split over the four devices.
@@ -52,7 +53,7 @@ PROGRAM = textwrap.dedent("""
         # Seeds vmapped on top of the device split.
         keys = trainer.seed_keys([1, 2])
         vm = jax.jit(jax.vmap(trainer.make_train(cfg, mesh=mesh)))(keys)[1]
-        solo = jax.jit(trainer.make_train(cfg))(keys[1])[1]
+        solo = train_one(keys[1])[1]
         np.testing.assert_allclose(vm["policy_loss"][1], solo["policy_loss"], rtol=1e-4, atol=1e-5)
     try:
         trainer.make_trainer(dataclasses.replace(FAST, num_envs=6), mesh=mesh)
