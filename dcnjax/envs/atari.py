@@ -18,7 +18,7 @@ runs it with what the trainer needs beside that:
   without it Breakout-like games wait, ball unlaunched, for the agent to find FIRE. envpool
   plays 1–30 no-ops before that FIRE, which one agent step of ``FRAME_SKIP`` frames cannot hold:
   they are left out;
-- **the game's end** apart from a lost life (``game_over``: the game reset itself, or hit the
+- **the game's end** apart from a lost life (``episode_over``: the game reset itself, or hit the
   frame limit), read off ale-py's frame counters: a new game is one whose first frame
   (``frame_number − episode_frame_number``) moved, which no count of lives can misread, so a
   score spans a whole game, all its lives;
@@ -36,11 +36,10 @@ runs it with what the trainer needs beside that:
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
-
 import numpy as np
 
 from dcnjax import validation
+from dcnjax.envs.host import HostEnvPool, HostStep, HostVectorEnv, NewestFrames
 
 #: Emulator frames per agent step (ale-py's frame skip).
 FRAME_SKIP = 4
@@ -68,18 +67,6 @@ def is_game(name: str) -> bool:
 def clip_reward(reward: np.ndarray) -> np.ndarray:
     """The reward PPO learns from on Atari: the sign of the game's, in {−1, 0, 1} (float32)."""
     return np.sign(reward).astype(np.float32)
-
-
-class AtariStep(NamedTuple):
-    """One agent step of every env, arrays with a leading ``num_envs`` axis."""
-
-    obs: np.ndarray  # uint8 (N, 4, 84, 84): what the policy acts on next (a new game's first after a game over)
-    next_obs: np.ndarray  # the true successor of this step (the last frame of an ended episode)
-    reward: np.ndarray  # float32, clipped: what PPO learns from
-    score: np.ndarray  # float32, the game's own reward: what every report uses
-    terminated: np.ndarray  # bool: the learning episode ended (a lost life, with episodic life, or the game's end)
-    truncated: np.ndarray  # bool: the frame limit cut the game short
-    game_over: np.ndarray  # bool: the game itself ended (its score is complete)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,7 +157,7 @@ class AtariVector:
         self._obs = np.repeat(np.asarray(frames), STACK, axis=1)
         return self._obs
 
-    def step(self, actions: np.ndarray) -> AtariStep:
+    def step(self, actions: np.ndarray) -> HostStep:
         """One agent step (``FRAME_SKIP`` frames) of every env with integer ``actions``."""
         self.send(actions)
         return self.recv()
@@ -187,8 +174,11 @@ class AtariVector:
         self.sent = actions
         self.env.send(actions)
 
-    def recv(self) -> AtariStep:
-        """Finish the step :meth:`send` started."""
+    def recv(self) -> HostStep:
+        """Finish the step :meth:`send` started: a :class:`dcnjax.envs.host.HostStep` whose
+        ``reward`` is the clipped one PPO learns from, ``true_reward`` the game's score,
+        ``terminated`` a lost life (with episodic life) or the game's end, ``episode_over`` the
+        game's end (its score complete)."""
         frames, score, terminated, truncated, info = self.env.recv()
         terminated, truncated, frames = np.asarray(terminated), np.asarray(truncated), np.asarray(frames)
         game_over, self._started = new_games(self._started, info["frame_number"], info["episode_frame_number"])
@@ -206,8 +196,8 @@ class AtariVector:
         self._obs = obs
         self._lost_life = terminated & ~game_over  # with episodic life, a life lost and the game on
         score = np.asarray(score, np.float32)
-        return AtariStep(obs=obs, next_obs=next_obs, reward=clip_reward(score), score=score,
-                         terminated=terminated & ~truncated, truncated=truncated, game_over=game_over)
+        return HostStep(obs=obs, next_obs=next_obs, reward=clip_reward(score), true_reward=score,
+                        terminated=terminated & ~truncated, truncated=truncated, episode_over=game_over)
 
     def close(self) -> None:
         self.env.close()
@@ -219,22 +209,20 @@ class ScoreKeeper:
     def __init__(self, num_envs: int):
         self.running = np.zeros(num_envs, np.float64)
 
-    def update(self, step: AtariStep) -> np.ndarray:
+    def update(self, step: HostStep) -> np.ndarray:
         """Add a step's scores; returns the complete scores of the games it ended."""
-        self.running += step.score
-        finished = self.running[step.game_over].copy()
-        self.running[step.game_over] = 0.0
+        self.running += step.true_reward
+        finished = self.running[step.episode_over].copy()
+        self.running[step.episode_over] = 0.0
         return finished
 
 
 def host_env(game: str, num_envs: int, settings: AtariSettings = AtariSettings()):
     """``num_envs`` envs of ``game`` per seed, for the trainer: a
     :class:`dcnjax.envs.host.HostVectorEnv` whose pool makes one :class:`AtariVector` per
-    seed (seeded by the seed's key)."""
-    from dcnjax.envs import host as host_envs
-
+    seed (seeded by the seed's key), shipping the newest frames (:class:`dcnjax.envs.host.NewestFrames`)."""
     probe = AtariVector(game, 1, settings)
     frame_shape, num_actions = probe.frame_shape, probe.num_actions
     probe.close()
-    pool = host_envs.HostEnvPool(lambda seed: AtariVector(game, num_envs, settings, seed=seed))
-    return host_envs.HostVectorEnv(pool, num_envs, frame_shape, num_actions)
+    pool = HostEnvPool(lambda seed: AtariVector(game, num_envs, settings, seed=seed), NewestFrames)
+    return HostVectorEnv(pool, num_envs, frame_shape, np.uint8, num_actions=num_actions)

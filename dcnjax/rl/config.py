@@ -18,7 +18,7 @@ from typing import Any, Literal
 import tyro
 
 from dcnjax import validation
-from dcnjax.envs import atari
+from dcnjax.envs import atari, native_mujoco
 from dcnjax.envs.mujoco import ENVIRONMENTS
 from dcnjax.rl import evaluation, health
 from dcnjax.rl.policy import ACTIVATIONS
@@ -54,7 +54,8 @@ class TrainConfig:
     """
 
     env: tyro.conf.Suppress[str] = "halfcheetah"
-    """Environment name (:data:`dcnjax.envs.mujoco.ENVIRONMENTS`); scripts set it from --envs."""
+    """Environment name (Brax/MJX: :data:`dcnjax.envs.mujoco.ENVIRONMENTS`; Gymnasium's MuJoCo v5 on
+    EnvPool: :data:`dcnjax.envs.native_mujoco.NATIVE_ENVS`); scripts set it from --envs."""
     delay: int = 20
     """Reward delay: the reward is accumulated and paid every ``delay`` steps and at episode ends (1 = undelayed)."""
     episode_length: int = 1000
@@ -175,9 +176,10 @@ def _positive(name: str, value) -> None:
 
 def validate(c: TrainConfig) -> None:
     """Raise ``ValueError`` with a one-line message for the first invalid field of ``c``."""
-    if c.env not in ENVIRONMENTS and not atari.is_game(c.env):
+    if c.env not in ENVIRONMENTS and not native_mujoco.is_native(c.env) and not atari.is_game(c.env):
         raise ValueError(
-            f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}, or an Atari game of ale-py"
+            f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}, Gymnasium's "
+            f"{', '.join(native_mujoco.NATIVE_ENVS)} (EnvPool), or an Atari game of ale-py"
         )
     if not (c.shaping is None or isinstance(c.shaping, ShapingConfig)):
         raise ValueError(f"shaping must be a ShapingConfig or None (plain PPO), got {c.shaping!r}")

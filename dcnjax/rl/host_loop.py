@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dcnjax.envs.host import HostFrames, HostVectorEnv, advance
+from dcnjax.envs.host import HostVectorEnv
 from dcnjax.rl.host_rollout import HostBatch, replay, step_keys
 from dcnjax.rl.trainer import iteration_keys
 
@@ -32,7 +32,7 @@ class HostLoop:
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
         self._act = jax.jit(jax.vmap(actor.act))
-        self._advance = jax.jit(jax.vmap(lambda obs, frames: advance(obs, frames).obs))
+        self._advance = jax.jit(jax.vmap(lambda obs, sent: env.transfer.unpack(obs, sent).obs))
         self._step_keys = jax.jit(jax.vmap(lambda key: step_keys(iteration_keys(key)[1], self.unroll)))
 
     def init(self, keys, arms=None):
@@ -40,7 +40,7 @@ class HostLoop:
 
     def collect(self, state) -> HostBatch:
         """One batch of every seed's envs under the state's policy, stepped on the host. With
-        ``overlap`` and two seeds or more, the seeds go in two halves, each half's emulators
+        ``overlap`` and two seeds or more, the seeds go in two halves, each half's envs
         stepping while the device acts for the other (Sebulba's two halves in flight); a seed's
         steps are its own either way."""
         seeds = len(np.asarray(state.env_state.slot))
@@ -49,7 +49,7 @@ class HostLoop:
         keys = self._step_keys(state.key)
         parts = [dict(slots=np.asarray(state.env_state.slot)[h], params=pick(state.params, h),
                       normalizer=pick(state.normalizer, h), obs=state.env_state.obs[h], keys=keys[h],
-                      actions=[], raw_actions=[], log_probs=[], frames=[]) for h in halves]
+                      actions=[], raw_actions=[], log_probs=[], shipped=[]) for h in halves]
 
         def act_and_send(part, t):
             act = self._act(part["params"], part["normalizer"], part["obs"], part["keys"][:, t])
@@ -58,23 +58,24 @@ class HostLoop:
             part["actions"].append(action), part["raw_actions"].append(act.raw_action), part["log_probs"].append(act.log_prob)
 
         def receive(part):
-            frames = self.env.pool.recv(part["slots"])
-            part["frames"].append(frames)
-            part["obs"] = self._advance(part["obs"], frames)  # the stacks on the device, from the frames that changed
+            sent = self.env.pool.recv(part["slots"])
+            part["shipped"].append(sent)
+            part["obs"] = self._advance(part["obs"], sent)  # the observations on the device, from what was shipped
 
         for t in range(self.unroll):
-            for part in parts:  # while one half's emulators step, the device acts for the next
+            for part in parts:  # while one half's envs step, the device acts for the next
                 act_and_send(part, t)
             for part in parts:
                 receive(part)
         joined = lambda name, stack: np.concatenate([stack(p[name]) for p in parts])
+        kind = type(parts[0]["shipped"][0])  # the transfer's NamedTuple
         return HostBatch(
             slot=state.env_state.slot, obs=state.env_state.obs,
             action=joined("actions", lambda xs: np.stack(xs, axis=1)),
             raw_action=jnp.concatenate([jnp.stack(p["raw_actions"], axis=1) for p in parts]),
             log_prob=jnp.concatenate([jnp.stack(p["log_probs"], axis=1) for p in parts]),
-            steps=HostFrames(*(np.concatenate([np.stack([getattr(f, name) for f in p["frames"]], axis=1) for p in parts])
-                               for name in HostFrames._fields)),
+            steps=kind(*(np.concatenate([np.stack([getattr(s, name) for s in p["shipped"]], axis=1) for p in parts])
+                         for name in kind._fields)),
         )
 
     def iterate(self, state, index: int):

@@ -13,26 +13,27 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from dcnjax.envs.host import HostEnvState, HostFrames, HostStep, HostVectorEnv, advance
+from dcnjax.envs.host import HostEnvState, HostStep, HostVectorEnv
 from dcnjax.rl.policy import ActorCritic
 from dcnjax.rl.rollout import FinishedEpisodes, Rollout, RunningReturns
 
 
 def record(running: RunningReturns, finished: FinishedEpisodes, obs, raw_action, log_prob, out: HostStep):
-    """One host step into the trainer's terms: the running scores and clipped returns of every
-    env's game, the games it ended, and the :class:`~dcnjax.rl.rollout.Rollout` entry (``done``: a
-    learning episode's end, a lost life with episodic life; reported scores: whole games)."""
-    over = out.game_over
-    game_score, game_reward = running.true + out.score, running.delayed + out.reward
-    running = RunningReturns(true=jnp.where(over, 0.0, game_score), delayed=jnp.where(over, 0.0, game_reward))
+    """One host step into the trainer's terms: the running true and learning returns of every
+    env's scored episode, the episodes it ended, and the :class:`~dcnjax.rl.rollout.Rollout` entry
+    (``done``: a learning episode's end, a lost life with Atari's episodic life; reported
+    returns: whole episodes, ``episode_over``)."""
+    over = out.episode_over
+    true_return, learning_return = running.true + out.true_reward, running.delayed + out.reward
+    running = RunningReturns(true=jnp.where(over, 0.0, true_return), delayed=jnp.where(over, 0.0, learning_return))
     finished = FinishedEpisodes(
         count=finished.count + jnp.sum(over),
-        true_sum=finished.true_sum + jnp.sum(jnp.where(over, game_score, 0.0)),
-        delayed_sum=finished.delayed_sum + jnp.sum(jnp.where(over, game_reward, 0.0)),
+        true_sum=finished.true_sum + jnp.sum(jnp.where(over, true_return, 0.0)),
+        delayed_sum=finished.delayed_sum + jnp.sum(jnp.where(over, learning_return, 0.0)),
     )
     entry = Rollout(
         obs=obs, next_obs=out.next_obs, raw_action=raw_action, log_prob=log_prob, reward=out.reward,
-        true_reward=out.score, terminated=out.terminated.astype(jnp.float32),
+        true_reward=out.true_reward, terminated=out.terminated.astype(jnp.float32),
         done=(out.terminated | out.truncated).astype(jnp.float32),
     )
     return running, finished, entry
@@ -81,14 +82,15 @@ def collect(
 @struct.dataclass
 class HostBatch:
     """A batch the host loop collected, handed to the program as its env state: the slot, the
-    frames acted on first, each step's actions, log-probabilities and :class:`~dcnjax.envs.host.HostStep`."""
+    observations acted on first, each step's actions, log-probabilities and what the host
+    shipped (the env's transfer: a :class:`~dcnjax.envs.host.HostStep` or frames)."""
 
     slot: jax.Array
-    obs: jax.Array  # (num_envs, *frame_shape): the stacks before the batch's first step
+    obs: jax.Array  # (num_envs, *observation_shape): the observations before the batch's first step
     action: jax.Array  # (T, num_envs): what the envs were stepped with
     raw_action: jax.Array  # (T, num_envs): what the log-probability is of
     log_prob: jax.Array  # (T, num_envs)
-    steps: HostFrames  # each field (T, num_envs, ...)
+    steps: Any  # what the transfer shipped, each field (T, num_envs, ...)
 
 
 def replay(env, actor, params, normalizer, env_state: HostBatch, running: RunningReturns, key, unroll_length,
@@ -99,7 +101,7 @@ def replay(env, actor, params, normalizer, env_state: HostBatch, running: Runnin
     def step(carry, xs):
         obs, running, finished = carry
         a, lp, frames = xs
-        out = advance(obs, frames)
+        out = env.transfer.unpack(obs, frames)
         running, finished, entry = record(running, finished, obs, a, lp, out)
         return (out.obs, running, finished), entry
 
@@ -120,10 +122,10 @@ def play_games(actor: ActorCritic, params, normalizer, env, key: jax.Array, max_
     running, scores = np.zeros(env.num_envs), np.full(env.num_envs, np.nan)
     for k in jax.random.split(key, max_steps):
         step = env.step(np.asarray(act(params, normalizer, obs, k).action))
-        running += step.score
-        first = step.game_over & np.isnan(scores)
+        running += step.true_reward
+        first = step.episode_over & np.isnan(scores)
         scores[first] = running[first]
-        running[step.game_over] = 0.0
+        running[step.episode_over] = 0.0
         obs = step.obs
         if not np.isnan(scores).any():
             break

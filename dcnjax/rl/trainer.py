@@ -47,8 +47,10 @@ For checkpointing, :func:`make_trainer` exposes the loop in parts: ``init(key)``
 ``run(state, start, length)``; a run in chunks computes exactly what ``train`` does.
 
 The environment, the policy and the rollout are arguments: any unbatched Brax-style env built
-like :func:`dcnjax.envs.mujoco.make_env`'s, or a vector env stepped on the host (Atari:
-:mod:`dcnjax.envs.host`, whose states reach the graph as ``ShapingConfig.graph_features``), any :class:`dcnjax.rl.policy.ActorCritic` (default: Brax's
+like :func:`dcnjax.envs.mujoco.make_env`'s, or a vector env stepped on the host
+(:mod:`dcnjax.envs.host`: Atari's frames, whose states reach the graph as
+``ShapingConfig.graph_features``, or Gymnasium's MuJoCo v5 tasks on EnvPool, built from the
+config's env name as an MJX env is), any :class:`dcnjax.rl.policy.ActorCritic` (default: Brax's
 MLP networks with a tanh-normal policy), and any ``collect`` with the signature of
 :func:`dcnjax.rl.rollout.collect` (the only function that steps the env: another kind of
 environment brings its own).
@@ -67,7 +69,7 @@ from brax.training.acme import running_statistics, specs
 from flax import struct
 
 from dcnjax import graph as graph_lib, shaping as shaping_lib
-from dcnjax.envs import mujoco as dcn_envs
+from dcnjax.envs import mujoco as dcn_envs, native_mujoco
 from dcnjax.rl import arms as arms_lib, devices as devices_lib, diagnostics, evaluation, health, host_rollout, ppo
 from dcnjax.rl import reward_normalization as reward_norm, rollout as rollout_lib
 from dcnjax.rl.advantages import gae, mix_advantages, standardize
@@ -113,6 +115,7 @@ class Trainer(NamedTuple):
     train: Callable[..., tuple["TrainState", Metrics]]  # train(key, arm=None)
     num_iterations: int
     actor: ActorCritic  # the policy and critics the run trains
+    env: Any = None  # the training env (a host vector env's handle has ``restart``)
 
 
 @struct.dataclass
@@ -170,14 +173,15 @@ FEATURE_STD_MIN, FEATURE_CLIP = 1e-2, 10.0
 
 def check_host_env(config: TrainConfig, env, mesh) -> None:
     """Refuse the settings a host env (:mod:`dcnjax.envs.host`) cannot run with."""
-    if config.delay != 1:
-        raise ValueError(f"delay must be 1 with a host env (Atari is undelayed), got {config.delay}")
-    if config.normalize_observations:
+    if config.delay != env.delay:
+        raise ValueError(f"delay must be {env.delay} with this host env, which applies the delay itself "
+                         f"({'Atari is undelayed' if env.delay == 1 else 'it was built with that delay'}), got {config.delay}")
+    if config.normalize_observations and env.frames:
         raise ValueError("normalize_observations must be off with a host env of frames (the CNN scales pixels by 1/255)")
     if env.num_envs != config.num_envs:
         raise ValueError(f"the host env has {env.num_envs} envs, the config's num_envs is {config.num_envs}")
-    if config.eval_envs:
-        raise ValueError("eval_envs must be 0 with a host env: its policy is evaluated on the host (dcnjax.envs.host)")
+    if config.eval_envs and env.evaluation is None:
+        raise ValueError("eval_envs must be 0 with this host env: its policy is evaluated on the host (dcnjax.envs.host)")
     if mesh is not None:
         raise ValueError("a host env cannot be split over a device mesh")
 
@@ -301,8 +305,10 @@ def make_trainer(
         (``config.delay`` and ``config.episode_length`` are then not applied); it must be built
         like :func:`~dcnjax.envs.mujoco.make_env`'s, with ``info['truncation']`` and
         ``info['true_reward']``. Or a vector env stepped on the host
-        (:class:`dcnjax.envs.host.HostVectorEnv`, ``env.batched``) of ``config.num_envs`` envs:
-        no in-program evaluation (``eval_envs`` 0) and no mesh.
+        (:class:`dcnjax.envs.host.HostVectorEnv`, ``env.batched``) of ``config.num_envs`` envs,
+        with the config's delay and no mesh; in-program evaluation only where it has an
+        ``evaluation`` (Gymnasium's MuJoCo tasks: :func:`dcnjax.envs.native_mujoco.host_env`,
+        which is built by default for those env names).
       actor_critic: optional policy and critics (default: :func:`~dcnjax.rl.policy.mlp_actor_critic`
         with ``config.policy_hidden`` / ``config.value_hidden``; for a host env of frames,
         :func:`~dcnjax.rl.policy.cnn_actor_critic`).
@@ -325,10 +331,20 @@ def make_trainer(
         devices_lib.check_mesh(mesh, {"num_envs": config.num_envs,
                                       "the minibatch size": config.batch_size // config.num_minibatches})
     split = functools.partial(devices_lib.split_envs, mesh=mesh)
+    if env is None and native_mujoco.is_native(config.env):  # Gymnasium's MuJoCo v5 on EnvPool
+        env = native_mujoco.host_env(config.env, config.num_envs, delay=config.delay,
+                                     episode_length=config.episode_length)
     if getattr(env, "batched", False):  # a host vector env (dcnjax.envs.host)
         check_host_env(config, env, mesh)
-        train_env, obs_shape, eval_env = env, tuple(env.observation_shape), None
-        actor = actor_critic or cnn_actor_critic(obs_shape, env.num_actions)
+        train_env, obs_shape = env, tuple(env.observation_shape)
+        if env.num_actions is not None:  # frames and discrete actions (Atari)
+            actor = actor_critic or cnn_actor_critic(obs_shape, env.num_actions)
+        else:
+            actor = actor_critic or mlp_actor_critic(
+                obs_shape[0], env.action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
+                normalize_observations=config.normalize_observations, activation=config.activation,
+            )
+        eval_env = env.evaluation_env(config.eval_envs) if config.eval_envs else None
         collect = collect or host_rollout.collect
     else:
         base_env = env if env is not None else dcn_envs.make_env(
@@ -681,4 +697,4 @@ def make_trainer(
     def train(key: jax.Array, arm: arms_lib.Arm | None = None) -> tuple[TrainState, Metrics]:
         return jax.lax.scan(iteration, init(key, arm), jnp.arange(num_iterations, dtype=jnp.int32))
 
-    return Trainer(init=init, run=run, train=train, num_iterations=num_iterations, actor=actor)
+    return Trainer(init=init, run=run, train=train, num_iterations=num_iterations, actor=actor, env=train_env)

@@ -99,7 +99,7 @@ def check_flags(args: AtariArgs) -> dict[tuple[str, str], TrainConfig]:
         args.settings()
         configs = {(g, m): replace(args.config, env=g, method=m) for g in args.games for m in args.methods}
         for cfg in configs.values():  # what the trainer would refuse, refused before anything is written
-            trainer.check_host_env(cfg, types.SimpleNamespace(num_envs=cfg.num_envs), None)
+            trainer.check_host_env(cfg, types.SimpleNamespace(num_envs=cfg.num_envs, delay=1, frames=True, evaluation=None), None)
             if cfg.shaping is not None:
                 trainer.graph_features(cfg.shaping, policy.cnn_actor_critic(FRAMES, 4), FRAMES)
         return configs

@@ -25,7 +25,7 @@ from typing import Annotated
 import numpy as np
 from tqdm import tqdm
 
-from dcnjax.envs import atari
+from dcnjax.envs import atari, native_mujoco
 from dcnjax.envs.mujoco import ENVIRONMENTS
 from dcnjax.rl import arms, health
 from dcnjax.rl.config import PRESETS, Method, TrainConfig, from_json, replace
@@ -280,9 +280,15 @@ def check_flags(args: StudyArgs) -> dict[RunKey, TrainConfig]:
     if args.compile_workers is not None and args.compile_workers < 1:
         raise fail("--compile-workers must be >= 1")
     for env in args.envs:
-        if env not in ENVIRONMENTS:
-            raise fail(f"unknown environment {env!r} for this study; valid names: {', '.join(sorted(ENVIRONMENTS))}"
+        if env not in ENVIRONMENTS and not native_mujoco.is_native(env):
+            raise fail(f"unknown environment {env!r} for this study; valid names: {', '.join(sorted(ENVIRONMENTS))}, "
+                       f"or Gymnasium's {', '.join(native_mujoco.NATIVE_ENVS)} (EnvPool)"
                        + ("; Atari games run in experiments/atari.py" if atari.is_game(env) else ""))
+        if native_mujoco.is_native(env):
+            try:
+                native_mujoco.envpool_module()
+            except ImportError as e:
+                raise fail(str(e)) from None
     if args.undelayed_ppo and args.config.delay == 1:
         raise fail("--undelayed-ppo adds plain PPO at delay 1, which --delay 1 already trains: drop one of them")
     try:
@@ -348,7 +354,7 @@ def main(args: StudyArgs) -> Path:
             operators=arms.operators([todo[k] for k in keys]),
         )
         for name, keys in programs.items()
-    }
+    }  # a Gymnasium task's envs are made by its trainer (dcnjax.envs.native_mujoco), and restart on --resume
     workers = args.compile_workers or compilation.default_workers(2 * len(programs))
     try:
         print(f"compiling {2 * len(programs)} programs for {len(todo)} runs on {workers} threads ...", flush=True)

@@ -18,6 +18,11 @@ SEED_TABLE3: dict[str, dict[str, float]] = {
     "swimmer": {"dcn": 115.0, "gcn": 116.6},
     "humanoid": {"dcn": 633.3, "gcn": 625.7},
 }
+#: Gymnasium's v5 tasks (:mod:`dcnjax.envs.native_mujoco`) are the maintained successors of the
+#: Gym v2 tasks the seed ran: its rows stand beside them too, under their names.
+SEED_TABLE3.update({v5: SEED_TABLE3[port] for v5, port in {
+    "HalfCheetah-v5": "halfcheetah", "Hopper-v5": "hopper", "Walker2d-v5": "walker2d", "Ant-v5": "ant",
+    "Swimmer-v5": "swimmer", "Humanoid-v5": "humanoid"}.items()})
 
 @dataclasses.dataclass(frozen=True)
 class Anchor:
@@ -45,6 +50,10 @@ CLEANRL_PPO_1M: dict[str, Anchor] = {
     "walker2d": Anchor(2287.95, 571.78, 1_000_000, _CLEANRL_MUJOCO),
     "halfcheetah": Anchor(1442.64, 46.03, 1_000_000, _CLEANRL_MUJOCO),
 }
+#: The same anchors beside Gymnasium's v5 tasks (v4's successors: the same models and rewards but
+#: for v5's fixes, so closer than Brax's ports; still another version).
+CLEANRL_PPO_1M.update({"Hopper-v5": CLEANRL_PPO_1M["hopper"], "Walker2d-v5": CLEANRL_PPO_1M["walker2d"],
+                       "HalfCheetah-v5": CLEANRL_PPO_1M["halfcheetah"]})
 
 #: The seed's Table 2: mean score over 10 runs on Atari (φ_GCN and φ_DCN; "10M frames", which
 #: the φ_GCN reference counts as agent steps), by ale-py game id. The paper's text gives 15 of

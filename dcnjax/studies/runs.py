@@ -52,7 +52,8 @@ class ResumableRun:
     they use. Default: every run is ``config``'s own method.
 
     ``restart(state) -> state`` mends a state restored from a checkpoint written by another
-    process: host envs (:mod:`dcnjax.envs.host`) restart their games there.
+    process: host envs (:mod:`dcnjax.envs.host`) restart their episodes there (default: the
+    trainer's host env's own ``restart``).
     """
 
     def __init__(
@@ -83,7 +84,8 @@ class ResumableRun:
         self.meta = dict(meta or {})
         self.keys = trainer.seed_keys(self.seeds)
         self.run_s = 0.0  # seconds of training so far, set by execute
-        self.restart = restart
+        host = getattr(self.trainer.env, "batched", False)  # a host vector env (dcnjax.envs.host)
+        self.restart = restart if restart is not None or not host else self.trainer.env.restart
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
 
@@ -139,5 +141,8 @@ class ResumableRun:
         return state, history
 
     def close(self) -> None:
+        """Close the checkpointer and the host envs the trainer made itself (not an ``env`` passed in)."""
         self.checkpointer.close()
+        if self.env is None and getattr(self.trainer.env, "batched", False):
+            self.trainer.env.close()
 

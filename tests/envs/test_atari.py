@@ -36,10 +36,10 @@ def test_shapes_dtypes_and_the_clipped_reward(with_lives):
     assert first.shape == (2, 4, 84, 84) and first.dtype == np.uint8
     step = trace[0][0]
     assert step.obs.shape == step.next_obs.shape == (2, 4, 84, 84) and step.obs.dtype == np.uint8
-    for field in ("reward", "score"):
+    for field in ("reward", "true_reward"):
         assert getattr(step, field).shape == (2,) and getattr(step, field).dtype == np.float32
-    assert all(getattr(step, f).dtype == bool for f in ("terminated", "truncated", "game_over"))
-    scores = np.concatenate([s.score for s, _ in trace])
+    assert all(getattr(step, f).dtype == bool for f in ("terminated", "truncated", "episode_over"))
+    scores = np.concatenate([s.true_reward for s, _ in trace])
     rewards = np.concatenate([s.reward for s, _ in trace])
     np.testing.assert_array_equal(rewards, np.sign(scores))
     assert scores.max() >= 1 and set(np.unique(rewards)) <= {0.0, 1.0}  # Breakout scores 1, 4 or 7 a brick
@@ -51,21 +51,21 @@ def test_a_game_spans_its_lives_as_the_same_game_played_without_episodic_life(wi
     the games and their scores are the ones the plain env (ended only by game overs) plays."""
     _, _, lives = with_lives
     _, _, plain = play(episodic_life=False)
-    game_over = np.array([s.game_over for s, _ in lives])
-    np.testing.assert_array_equal(game_over, np.array([s.terminated | s.truncated for s, _ in plain]))
-    np.testing.assert_array_equal(np.array([s.score for s, _ in lives]), np.array([s.score for s, _ in plain]))
+    episode_over = np.array([s.episode_over for s, _ in lives])
+    np.testing.assert_array_equal(episode_over, np.array([s.terminated | s.truncated for s, _ in plain]))
+    np.testing.assert_array_equal(np.array([s.true_reward for s, _ in lives]), np.array([s.true_reward for s, _ in plain]))
     scores = lambda trace: np.concatenate([done for _, done in trace])
     np.testing.assert_array_equal(scores(lives), scores(plain))
     # Independently: each env's game scores are the sums of its scores between game overs.
-    raw = np.array([s.score for s, _ in plain])
+    raw = np.array([s.true_reward for s, _ in plain])
     for e in range(2):
-        ends = np.flatnonzero(game_over[:, e])
+        ends = np.flatnonzero(episode_over[:, e])
         sums = [raw[a + 1:b + 1, e].sum() for a, b in zip(np.r_[-1, ends[:-1]], ends)]
-        got = [done[[e == i for i in np.flatnonzero(s.game_over)]] for s, done in lives if s.game_over.any()]
+        got = [done[[e == i for i in np.flatnonzero(s.episode_over)]] for s, done in lives if s.episode_over.any()]
         np.testing.assert_array_equal(np.concatenate(got), sums)
     # Negative control: lives were lost (4 per game of Breakout's 5) without ending the game.
     terminated = np.array([s.terminated for s, _ in lives])
-    assert game_over.sum() >= 2 and terminated.sum() >= 4 * game_over.sum()
+    assert episode_over.sum() >= 2 and terminated.sum() >= 4 * episode_over.sum()
 
 
 def test_a_lost_life_is_followed_by_fire_and_the_agents_actions_elsewhere():
@@ -76,7 +76,7 @@ def test_a_lost_life_is_followed_by_fire_and_the_agents_actions_elsewhere():
     assert env.fire == 1
     rng = np.random.default_rng(0)
     chosen = [rng.integers(0, env.num_actions, size=2) for _ in trace]
-    lost = np.array([s.terminated & ~s.game_over for s, _ in trace])
+    lost = np.array([s.terminated & ~s.episode_over for s, _ in trace])
     assert lost.sum() >= 4  # lives were lost
     after = np.zeros_like(lost)
     after[1:] = lost[:-1]
@@ -102,7 +102,7 @@ def test_a_game_over_is_read_off_the_frame_counter_not_the_lives():
 
 def test_a_games_first_stack_is_its_first_frame_four_times(with_lives):
     env, first, trace = with_lives
-    for stack in [first] + [s.obs[s.game_over] for s, _ in trace if s.game_over.any()]:
+    for stack in [first] + [s.obs[s.episode_over] for s, _ in trace if s.episode_over.any()]:
         for frames in stack:
             assert all(np.array_equal(frames[0], frames[i]) for i in range(1, 4)) and frames[0].any()
 
@@ -112,11 +112,11 @@ def test_the_true_successor_of_an_episodes_last_step(with_lives):
     previous = first
     for step, _ in trace:
         # Within a game (a lost life included) the successor is what the policy acts on next.
-        np.testing.assert_array_equal(step.next_obs[~step.game_over], step.obs[~step.game_over])
+        np.testing.assert_array_equal(step.next_obs[~step.episode_over], step.obs[~step.episode_over])
         # A game over restarts the game: the policy acts next on a new game's first frames,
         # not on the successor of the last step.
-        if step.game_over.any():
-            assert not np.array_equal(step.next_obs[step.game_over], step.obs[step.game_over])
+        if step.episode_over.any():
+            assert not np.array_equal(step.next_obs[step.episode_over], step.obs[step.episode_over])
         # Frames stack: the successor's older frames are the previous observation's newer ones.
         np.testing.assert_array_equal(step.next_obs[:, :3], previous[:, 1:])
         previous = step.obs

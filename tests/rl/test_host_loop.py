@@ -96,8 +96,8 @@ def test_games_are_scored_whole_and_learning_episodes_end_at_lost_lives():
     for t in range(5):
         out = host_envs.HostStep(
             obs=jnp.zeros((1, 1)), next_obs=jnp.zeros((1, 1)), reward=jnp.sign(jnp.array([score[t]])),
-            score=jnp.array([score[t]]), terminated=jnp.array([lost_life[t] | game_over[t]]),
-            truncated=jnp.array([False]), game_over=jnp.array([game_over[t]]),
+            true_reward=jnp.array([score[t]]), terminated=jnp.array([lost_life[t] | game_over[t]]),
+            truncated=jnp.array([False]), episode_over=jnp.array([game_over[t]]),
         )
         running, finished, entry = host_rollout.record(running, finished, jnp.zeros((1, 1)), jnp.zeros(1, jnp.int32),
                                                     jnp.zeros(1), out)
