@@ -161,16 +161,81 @@ def seed_of(key_data) -> int:
     return int((words[0] << np.uint64(32) | words[-1]) % np.uint64(2**31 - 1))
 
 
+class SharedVector:
+    """One vector env holding the envs of several seeds, a block of ``num_envs`` each, seen as
+    one vector env a seed (:meth:`views`): a pool of ``shared`` envs makes one of these per
+    reset, so that every seed's envs step in one call of the simulator (EnvPool steps one pool
+    of 10 envs about three times faster than 10 pools of one env each). A view's ``send`` stores
+    its block's actions, and the last seed's sends the whole; the first ``recv`` receives the
+    whole, and each view takes its block. Every seed is stepped together: all views send before
+    any receives (as :meth:`HostEnvPool.step` and the host loop do)."""
+
+    def __init__(self, env, blocks: int):
+        if env.num_envs % blocks:
+            raise ValueError(f"{env.num_envs} envs cannot be split into {blocks} equal blocks")
+        self.env, self.blocks, self.size = env, blocks, env.num_envs // blocks
+        self._actions: dict[int, np.ndarray] = {}
+        self._received: HostStep | None = None
+        self._taken: set[int] = set()
+        self._first = None
+        self._open = set(range(blocks))
+
+    def views(self) -> list["SharedVector.View"]:
+        return [SharedVector.View(self, i) for i in range(self.blocks)]
+
+    def block(self, tree, i: int):
+        return type(tree)(*(np.asarray(x)[i * self.size:(i + 1) * self.size] for x in tree))
+
+    class View:
+        """Seed ``index``'s block of a :class:`SharedVector`, with a vector env's interface."""
+
+        def __init__(self, shared: "SharedVector", index: int):
+            self.shared, self.index, self.num_envs = shared, index, shared.size
+
+        def reset(self) -> np.ndarray:
+            shared = self.shared
+            if self.index == 0:
+                shared._first = np.asarray(shared.env.reset())
+            return shared._first[self.index * shared.size:(self.index + 1) * shared.size]
+
+        def send(self, actions) -> None:
+            shared = self.shared
+            shared._actions[self.index] = np.asarray(actions)
+            if len(shared._actions) == shared.blocks:
+                shared.env.send(np.concatenate([shared._actions[i] for i in range(shared.blocks)]))
+                shared._actions, shared._received, shared._taken = {}, None, set()
+
+        def recv(self) -> HostStep:
+            shared = self.shared
+            if shared._actions:
+                raise RuntimeError("a shared vector env steps all its seeds at once: send every seed's "
+                                   "actions before receiving any")
+            if shared._received is None:
+                shared._received = shared.env.recv()
+            if self.index in shared._taken:
+                raise RuntimeError(f"seed block {self.index} received this step twice")
+            shared._taken.add(self.index)
+            return shared.block(shared._received, self.index)
+
+        def close(self) -> None:
+            self.shared._open.discard(self.index)
+            if not self.shared._open:
+                self.shared.env.close()
+
+
 class HostEnvPool:
-    """Host vector envs, one per slot, made by ``make(seed)`` on each :meth:`reset`; each step
-    ships what ``transfer`` (:class:`WholeSteps` or :class:`NewestFrames`) packs.
+    """Host vector envs, one per slot, made on each :meth:`reset`; each step ships what
+    ``transfer`` (:class:`WholeSteps` or :class:`NewestFrames`) packs.
 
     ``make(seed)`` returns a vector env with ``reset() -> obs``, ``send(actions)``, ``recv() ->``
-    :class:`HostStep` and ``close()``. Thread-safe: XLA may call back from its own threads.
+    :class:`HostStep` and ``close()``; with ``shared``, ``make(seeds)`` returns one such env
+    holding every seed's envs in blocks, each seed's slot a view of it (:class:`SharedVector`),
+    whose steps equal those of one env a seed where each block is seeded as ``make``'s one env
+    would be. Thread-safe: XLA may call back from its own threads.
     """
 
-    def __init__(self, make: Callable[[int], Any], transfer=WholeSteps):
-        self.make, self.transfer = make, transfer
+    def __init__(self, make: Callable[[Any], Any], transfer=WholeSteps, *, shared: bool = False):
+        self.make, self.transfer, self.shared = make, transfer, shared
         self.envs: list[Any] = []
         self.steps: list[int] = []  # steps each slot's vector env took (each num_envs agent steps)
         self._lock = threading.Lock()
@@ -180,9 +245,10 @@ class HostEnvPool:
         their first observations ``(..., num_envs, *observation)`` and slots ``(...)``."""
         key_data = np.asarray(key_data)
         batch = key_data.shape[:-1]
+        seeds = [seed_of(key) for key in key_data.reshape(-1, key_data.shape[-1])]
+        envs = SharedVector(self.make(seeds), len(seeds)).views() if self.shared else [self.make(s) for s in seeds]
         obs, slots = [], []
-        for key in key_data.reshape(-1, key_data.shape[-1]):
-            env = self.make(seed_of(key))
+        for env in envs:
             with self._lock:
                 self.envs.append(env)
                 self.steps.append(0)
@@ -241,8 +307,9 @@ class HostVectorEnv:
     observations are ``observation_shape`` (``observation_dtype``), with ``num_actions``
     discrete actions (int32 ``(num_envs,)``) or, without it, ``action_size`` continuous ones
     in [−1, 1] (float32 ``(num_envs, action_size)``). ``delay`` is the reward delay the envs
-    apply (1: none); ``evaluation(seed, num_envs)``, if given, makes the vector env the
-    in-program evaluation plays (:class:`HostEvaluationEnv`). :meth:`reset` and :meth:`step`
+    apply (1: none); ``evaluation(seeds, num_envs)``, if given, makes the vector env the
+    in-program evaluation plays (:class:`HostEvaluationEnv`): ``num_envs`` envs for each seed,
+    in blocks (:class:`SharedVector`). :meth:`reset` and :meth:`step`
     call the host (see the module docstring); they work under ``jit`` and ``vmap``. The trainer
     takes it as ``env`` (``batched`` says it is a vector env)."""
 
@@ -330,7 +397,7 @@ class HostEvaluationEnv:
 
     def __init__(self, env: HostVectorEnv, num_envs: int):
         self.num_envs = num_envs
-        self.pool = HostEnvPool(lambda seed: env.evaluation(seed, num_envs), WholeSteps)
+        self.pool = HostEnvPool(lambda seeds: env.evaluation(seeds, num_envs), WholeSteps, shared=True)
         self.vector = HostVectorEnv(self.pool, num_envs, env.observation_shape, env.observation_dtype,
                                     num_actions=env.num_actions, action_size=env.action_size)
 

@@ -22,10 +22,14 @@ of a task:
   in the same :meth:`~NativeMujocoVector.recv` (EnvPool's partial ``reset(env_ids)``): every step
   the trainer sees is a real transition, and the policy acts next on the new episode's first
   observation;
-- **seeding**: EnvPool seeds env ``i`` of a pool with ``seed + i``; a pool's seed is hashed from
-  the seed it is given (:func:`pool_seed`), so the pools of neighbouring training seeds share no
-  env's stream. A run is reproducible on one machine: each env has its own generator, whatever
-  the threads do;
+- **seeding**: EnvPool seeds env ``i`` of a pool with ``seed + i``; a seed's envs are seeded from
+  a hash of it (:func:`pool_seed`), so the envs of neighbouring training seeds share no stream.
+  A run is reproducible on one machine: each env has its own generator, whatever the threads
+  do;
+- **one pool for every seed**: the trainer's envs of all seeds are one EnvPool pool, a block of
+  ``num_envs`` a seed, each block seeded as that seed's own pool would be (EnvPool's
+  ``env_seed``), so that a step is one simulator call (:class:`dcnjax.envs.host.SharedVector`;
+  10 pools of one env step about three times slower than one pool of 10);
 - **actions** from the policy's [−1, 1] rescaled to the task's bounds (Humanoid-v5: ±0.4).
 
 :func:`host_env` gives the trainer its :class:`~dcnjax.envs.host.HostVectorEnv`, with an
@@ -35,6 +39,8 @@ MJX envs.
 """
 
 from __future__ import annotations
+
+from typing import Sequence
 
 import numpy as np
 
@@ -102,24 +108,29 @@ class DelayedRewards:
 
 class NativeMujocoVector:
     """``num_envs`` copies of Gymnasium's MuJoCo v5 ``task`` on EnvPool behind the host vector
-    env's ``reset``/``send``/``recv`` (see the module docstring). ``threads``: EnvPool's stepping
-    threads (0: its default, one per core up to ``num_envs``)."""
+    env's ``reset``/``send``/``recv`` (see the module docstring), seeded by ``seed``; or, with
+    ``seed`` a list of seeds, ``num_envs`` copies for each, in blocks in one EnvPool pool (one
+    simulator call for every seed: :class:`dcnjax.envs.host.SharedVector`), each block seeded as
+    the pool of that one seed would be. ``threads``: EnvPool's stepping threads (0: its default,
+    one per core up to the envs' number)."""
 
-    def __init__(self, task: str, num_envs: int, *, delay: int = 1, episode_length: int = 1000, seed: int = 0,
-                 threads: int = 0):
+    def __init__(self, task: str, num_envs: int, *, delay: int = 1, episode_length: int = 1000,
+                 seed: int | Sequence[int] = 0, threads: int = 0):
         if not is_native(task):
             raise ValueError(f"unknown native MuJoCo task {task!r}; valid: {', '.join(NATIVE_ENVS)}")
         validation.check_positive_int("num_envs", num_envs)
         validation.check_positive_int("episode_length", episode_length)
-        self.task, self.num_envs, self.seed = task, num_envs, seed
+        seeds = [seed] if isinstance(seed, (int, np.integer)) else list(seed)
+        self.task, self.seed, self.num_envs = task, seed, num_envs * len(seeds)
+        env_seeds = [pool_seed(s) + i for s in seeds for i in range(num_envs)]  # EnvPool's seed + i, a block a seed
         self.env = envpool_module().make_gymnasium(
-            task, num_envs=num_envs, seed=pool_seed(seed), max_episode_steps=episode_length, num_threads=threads,
+            task, num_envs=self.num_envs, env_seed=env_seeds, max_episode_steps=episode_length, num_threads=threads,
         )
         space = self.env.action_space
         self.action_size = int(np.prod(space.shape))
         self.low, self.high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
         self.observation_shape = tuple(self.env.observation_space.shape)
-        self.delayed = DelayedRewards(num_envs, delay)
+        self.delayed = DelayedRewards(self.num_envs, delay)
         self.sent: np.ndarray | None = None  # the actions the envs last played, in the task's bounds
         self.info: dict | None = None  # EnvPool's info of the last step, rows in env order
         self._started = False
@@ -178,16 +189,17 @@ class NativeMujocoVector:
 def host_env(task: str, num_envs: int, *, delay: int = 20, episode_length: int = 1000, threads: int = 0,
              vector: type = NativeMujocoVector):
     """``num_envs`` envs of ``task`` per seed, for the trainer: a
-    :class:`~dcnjax.envs.host.HostVectorEnv` whose pool makes one :class:`NativeMujocoVector` per
-    seed (seeded by the seed's key; reward delayed by ``delay``), shipping whole steps, with an
-    in-program evaluation on fresh undelayed envs (seeded by the evaluation's key). ``vector``:
-    the training envs' class (a subclass of :class:`NativeMujocoVector`, to instrument them)."""
+    :class:`~dcnjax.envs.host.HostVectorEnv` whose pool makes, at each reset, one
+    :class:`NativeMujocoVector` holding every seed's envs (each seed's block seeded by its key;
+    reward delayed by ``delay``), shipping whole steps, with an in-program evaluation on fresh
+    undelayed envs (seeded by the evaluation's key). ``vector``: the training envs' class (a
+    subclass of :class:`NativeMujocoVector`, to instrument them)."""
     probe = NativeMujocoVector(task, 1, delay=delay, episode_length=episode_length)
     observation_shape, action_size = probe.observation_shape, probe.action_size
     probe.close()
-    pool = HostEnvPool(lambda seed: vector(task, num_envs, delay=delay, episode_length=episode_length, seed=seed,
-                                           threads=threads), WholeSteps)
-    evaluation = lambda seed, n: NativeMujocoVector(task, n, delay=1, episode_length=episode_length, seed=seed,
-                                                    threads=threads)
+    pool = HostEnvPool(lambda seeds: vector(task, num_envs, delay=delay, episode_length=episode_length, seed=seeds,
+                                            threads=threads), WholeSteps, shared=True)
+    evaluation = lambda seeds, n: NativeMujocoVector(task, n, delay=1, episode_length=episode_length, seed=seeds,
+                                                     threads=threads)
     return HostVectorEnv(pool, num_envs, observation_shape, np.float32, action_size=action_size, delay=delay,
                          evaluation=evaluation)

@@ -94,7 +94,7 @@ def test_a_tiny_run_prints_every_table_and_records_nothing(bench, capsys, tmp_pa
     reference = re.search(r"reference geometry \(Hopper-v5, PPO, 2 seeds × 1 env × 16 steps a batch\).*\*\*([0-9.]+)\*\*", out)
     assert reference and float(reference.group(1)) > 0
     assert "| ms per iteration | Hopper-v5, 1 seed × 2 envs | Hopper-v5 reference, 2 seeds × 1 env |" in out
-    for row in ("bare EnvPool physics, the trainer's pools", "host side of the steps", "rollout program",
+    for row in ("bare EnvPool physics, one pool, as the trainer's", "host side of the steps", "rollout program",
                 "whole iteration, PPO", "→ callback + policy (rollout − host side)", "→ PPO's update"):
         assert f"| {row}" in out
     assert "| rollout only Hopper-v5, 1 seed × 2 envs × 8 steps |" in out

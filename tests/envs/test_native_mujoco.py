@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from brax import envs as brax_envs
 
-from dcnjax.envs import mujoco as mjx_envs, native_mujoco
+from dcnjax.envs import host as host_envs, mujoco as mjx_envs, native_mujoco
 from dcnjax.envs.native_mujoco import DelayedRewards, NativeMujocoVector
 
 
@@ -134,6 +134,30 @@ def test_a_pool_is_seeded_by_its_seed_alone():
     # EnvPool seeds env i with seed + i; hashed pool seeds keep neighbouring seeds' envs apart.
     seeds = {native_mujoco.pool_seed(s) + i for s in range(100, 110) for i in range(16)}
     assert len(seeds) == 160
+
+
+def test_one_pool_for_every_seed_steps_as_one_pool_a_seed():
+    """The trainer's pool holds every seed's envs in one EnvPool pool, a block a seed
+    (dcnjax.envs.host.SharedVector): its steps are those of one pool a seed, bit for bit."""
+    keys = np.array([[0, 3], [0, 4], [0, 5]], np.uint32)
+    make = lambda seed: NativeMujocoVector("Hopper-v5", 2, delay=5, seed=seed)
+    alone = host_envs.HostEnvPool(make)
+    shared = host_envs.HostEnvPool(lambda seeds: NativeMujocoVector("Hopper-v5", 2, delay=5, seed=seeds), shared=True)
+    first, slots = alone.reset(keys)
+    first_shared, shared_slots = shared.reset(keys)
+    np.testing.assert_array_equal(first_shared, first)
+    rng, ends = np.random.default_rng(0), 0
+    for _ in range(120):
+        actions = rng.uniform(-1, 1, (3, 2, 3))
+        want, got = alone.step(slots, actions), shared.step(shared_slots, actions)
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        ends += int(want.episode_over.sum())
+    assert ends >= 5 and shared.steps == alone.steps == [120] * 3
+    with pytest.raises(RuntimeError, match="send every seed's actions"):
+        shared.send(shared_slots[:1], np.zeros((1, 2, 3)))
+        shared.recv(shared_slots[:1])
+    alone.close(), shared.close()
 
 
 def test_actions_in_minus_one_one_are_rescaled_to_the_tasks_bounds():

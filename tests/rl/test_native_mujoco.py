@@ -70,15 +70,15 @@ def test_no_batch_row_is_envpools_auto_reset_step(trained):
     per_seed = tr.num_iterations * CONFIG.unroll_length
     assert env.pool.steps[:2] == [per_seed, per_seed]
     np.testing.assert_array_equal(state.env_steps, [tr.num_iterations * CONFIG.batch_size] * 2)
-    elapsed = np.stack(env.pool.envs[0].elapsed)
-    assert elapsed.shape == (per_seed, CONFIG.num_envs) and (elapsed >= 1).all()
+    elapsed = np.stack(env.pool.envs[0].shared.env.elapsed)  # both seeds' envs: one EnvPool pool, in blocks
+    assert elapsed.shape == (per_seed, 2 * CONFIG.num_envs) and (elapsed >= 1).all()
     assert metrics["episodes"].sum() >= 8  # ends of episodes were in the batches
     plain = recorded_env(PlainEnvPool)
     plain_trainer = trainer.make_trainer(CONFIG, env=plain)
     collect = jax.jit(lambda st, k: host_rollout.collect(
         plain, plain_trainer.actor, st.params, st.normalizer, st.env_state, st.episode_returns, k, 100))
     collect(plain_trainer.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
-    assert (np.stack(plain.pool.envs[0].elapsed) == 0).sum() >= 2
+    assert (np.stack(plain.pool.envs[0].shared.env.elapsed) == 0).sum() >= 2
 
 
 def test_the_rollout_is_continuous_and_restarts_only_at_ends(trained):
