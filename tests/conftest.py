@@ -236,3 +236,23 @@ def stationary_by_eigenvector(P, mu):
     vals, vecs = np.linalg.eig(P_pr.T)
     v = np.real(vecs[:, np.argmin(np.abs(vals - 1.0))])
     return v / v.sum()
+
+
+class ScriptedBraxEnv(Env):
+    """A Brax env that pays ``rewards[t]`` and reports ``done = dones[t]`` on its t-th step: a
+    scripted reward stream for :class:`dcnjax.envs.mujoco.DelayedRewardWrapper` (``done`` is
+    termination or truncation, as Brax's EpisodeWrapper reports it)."""
+
+    observation_size, action_size, backend = 1, 1, "jax"
+
+    def __init__(self, rewards, dones):
+        self.rewards, self.dones = jnp.asarray(rewards, jnp.float32), jnp.asarray(dones, jnp.float32)
+
+    def reset(self, rng):
+        zero = jnp.zeros(())
+        return State(pipeline_state=jnp.zeros((), jnp.int32), obs=jnp.zeros(1), reward=zero, done=zero, metrics={},
+                     info={})
+
+    def step(self, state, action):
+        t = state.pipeline_state
+        return state.replace(pipeline_state=t + 1, reward=self.rewards[t], done=self.dones[t])

@@ -11,29 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax import envs as brax_envs
 
 from dcnjax.envs import host as host_envs, mujoco as mjx_envs, native_mujoco
 from dcnjax.envs.native_mujoco import DelayedRewards, NativeMujocoVector
-
-
-class Scripted(brax_envs.Env):
-    """A Brax env that pays ``rewards[t]`` and ends at ``dones[t]`` on its t-th step: a reward
-    stream to run through the MJX path's DelayedRewardWrapper."""
-
-    def __init__(self, rewards, dones):
-        self.rewards, self.dones = jnp.asarray(rewards, jnp.float32), jnp.asarray(dones, jnp.float32)
-
-    observation_size, action_size, backend = 1, 1, "jax"
-
-    def reset(self, rng):
-        zero = jnp.zeros(())
-        return brax_envs.State(pipeline_state=jnp.zeros((), jnp.int32), obs=jnp.zeros(1), reward=zero, done=zero,
-                               metrics={}, info={})
-
-    def step(self, state, action):
-        t = state.pipeline_state
-        return state.replace(pipeline_state=t + 1, reward=self.rewards[t], done=self.dones[t])
+from tests.conftest import ScriptedBraxEnv
 
 
 @pytest.mark.parametrize("delay", [1, 5, 20])
@@ -46,7 +27,7 @@ def test_the_delayed_reward_is_the_mjx_wrappers_bit_for_bit(delay):
     paid_host = np.stack([host(rewards[t], dones[t]) for t in range(steps)])
     paid_mjx = []
     for e in range(3):
-        wrapped = mjx_envs.DelayedRewardWrapper(Scripted(rewards[:, e], dones[:, e]), delay)
+        wrapped = mjx_envs.DelayedRewardWrapper(ScriptedBraxEnv(rewards[:, e], dones[:, e]), delay)
         step = jax.jit(wrapped.step)
         state, paid = wrapped.reset(jax.random.PRNGKey(0)), []
         for _ in range(steps):

@@ -9,13 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax import envs as brax_envs
 from brax.training.acme import running_statistics
 from gymnasium.utils.env_checker import check_env
 
 import dcnjax
 from dcnjax.envs import mujoco as dcn_envs
 from dcnjax.gymnasium import DCNShaping, DelayedReward, GraphShaper, VectorDCNShaping, refit
+from tests.conftest import ScriptedBraxEnv
 
 GAMMA = 0.9
 
@@ -67,28 +67,6 @@ class Scripted(gym.Env):
         return np.full(1, self.t, np.float32), r, end == "terminated", end == "truncated", {}
 
 
-class BraxScripted(brax_envs.Env):
-    """The same scripts as a Brax env (``done`` = termination or truncation, as Brax's
-    EpisodeWrapper reports it), for :class:`dcnjax.envs.mujoco.DelayedRewardWrapper`."""
-
-    def __init__(self, rewards, ends):
-        self.rewards = jnp.asarray(rewards, jnp.float32)
-        self.dones = jnp.asarray([end != "" for end in ends], jnp.float32)
-
-    observation_size = 1
-    action_size = 1
-    backend = "jax"
-
-    def reset(self, rng):
-        zero = jnp.zeros(())
-        return brax_envs.State(pipeline_state=jnp.zeros((), jnp.int32), obs=jnp.zeros(1), reward=zero, done=zero,
-                               metrics={}, info={})
-
-    def step(self, state, action):
-        t = state.pipeline_state
-        return state.replace(pipeline_state=t + 1, reward=self.rewards[t], done=self.dones[t])
-
-
 def scripts(seed=0, steps=200):
     rng = np.random.default_rng(seed)
     rewards = rng.normal(size=steps).round(2).tolist()
@@ -108,7 +86,7 @@ def test_delayed_reward_pays_as_the_brax_wrapper(delay):
         true.append(info["true_reward"])
         if terminated or truncated:
             env.reset()
-    brax_env = dcn_envs.DelayedRewardWrapper(BraxScripted(rewards, ends), delay)
+    brax_env = dcn_envs.DelayedRewardWrapper(ScriptedBraxEnv(rewards, [end != "" for end in ends]), delay)
     state, brax_paid = brax_env.reset(jax.random.PRNGKey(0)), []
     for _ in ends:  # Brax's counters restart at each payout, and a payout ends every episode
         state = brax_env.step(state, jnp.zeros(1))
