@@ -78,7 +78,7 @@ class TrainConfig:
     """Adam step size of the policy and critics."""
     learning_rate_schedule: Literal["constant", "linear"] = "constant"
     """constant, or linear: decayed linearly to 0 over the run's updates (the φ_GCN reference's
-    --use-linear-lr-decay)."""
+    --use_linear_lr_decay, which its MuJoCo command leaves off)."""
     gamma: float = 0.99
     """Discount γ (also of the shaping reward F = γΦ(s') − Φ(s))."""
     gae_lambda: float = 0.95
@@ -265,10 +265,12 @@ def _atari(**settings) -> TrainConfig:
 
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one
 #: GPU, the shaping study's so far. ``brax_halfcheetah``, ``brax_ant``, ``brax_humanoid``:
-#: Brax's published PPO settings for those envs (:func:`_brax_published`). ``paper``: the seed's
-#: MuJoCo setting, the φ_GCN reference's PPO command (2,048 steps per update, 10 epochs of 32
-#: minibatches, lr 3e-4 decayed linearly, entropy 0, clip 0.2, gradient norm 0.5, 64×64 tanh
-#: networks, 3M steps); its 2,048 steps come from 16 envs × 128 instead of 1 env × 2,048.
+#: Brax's published PPO settings for those envs (:func:`_brax_published`). ``paper``: our PPO at
+#: the φ_GCN reference's MuJoCo batch geometry (2,048 steps per update, 10 epochs of 32
+#: minibatches, lr 3e-4, entropy 0, gradient norm 0.5, 64×64 tanh networks, 3M steps), its
+#: 2,048 steps from 16 envs × 128 instead of 1 env × 2,048; not the reference's recipe, which
+#: keeps the lr constant, clips at 0.1 and leaves rewards raw, where ``paper`` decays the lr
+#: linearly, clips at 0.2 and normalises rewards (docs/choices.md).
 #: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
 #: the positive control on the delayed-reward corridor (small enough for a test). ``atari``: the
 #: seed's Atari setting (:func:`_atari`), 10M agent steps; ``atari_cpu``: the same at 32 steps

@@ -1,7 +1,7 @@
 """The rollouts of a :class:`~dcnjax.envs.host.HostVectorEnv` (:mod:`dcnjax.envs.host` says why
 and how): :func:`collect`, in the program, a callback to the host envs per step; :func:`replay`,
 the rollout of a batch the :class:`~dcnjax.rl.host_loop.HostLoop` stepped around the program; and
-:func:`play_games`, the final policy's whole games on the host.
+:func:`play_episodes`, the final policy's whole episodes on the host.
 """
 
 from __future__ import annotations
@@ -111,12 +111,12 @@ def replay(env, actor, params, normalizer, env_state: HostBatch, running: Runnin
     return env_state.replace(obs=obs), running, finished, traj
 
 
-def play_games(actor: ActorCritic, params, normalizer, env, key: jax.Array, max_steps: int) -> np.ndarray:
-    """The final policy's scores: every env of the host vector ``env`` (a fresh
-    :class:`dcnjax.envs.atari.AtariVector`, reset here) plays one whole game, all its lives, with
-    actions sampled from the policy as in training (PPO's Atari protocol); returns each env's
-    score (one game each, so short games are not favoured). A game unfinished after
-    ``max_steps`` agent steps (beyond the frame limit) scores NaN."""
+def play_episodes(actor: ActorCritic, params, normalizer, env, key: jax.Array, max_steps: int) -> np.ndarray:
+    """The final policy's returns: every env of the host vector ``env`` (fresh, reset here) plays
+    one whole scored episode (on Atari a whole game, all its lives) with actions sampled from the
+    policy as in training (PPO's Atari protocol); returns each env's true return (one episode
+    each, so short episodes are not favoured). An episode unfinished after ``max_steps`` agent
+    steps scores NaN."""
     act = jax.jit(actor.act)
     obs = env.reset()
     running, scores = np.zeros(env.num_envs), np.full(env.num_envs, np.nan)

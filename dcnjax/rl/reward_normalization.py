@@ -4,8 +4,9 @@ The reward PPO learns from is r_t / σ_G, clipped to ±``clip``, where σ_G is t
 standard deviation (Brax's ``running_statistics``, over every environment and step seen so
 far) of the discounted return G_t = r_t + γ (1 − done_{t−1}) G_{t−1} that each environment
 accumulates over its current episode. This is what Gymnasium's ``NormalizeReward``, SB3's
-``VecNormalize`` (clip 10, the φ_GCN reference's pipeline) and PureJaxRL's normalising
-wrapper do: it puts every task's reward on one scale (G's std ≈ 1), so a potential
+``VecNormalize`` (``norm_reward``, clip 10) and PureJaxRL's normalising wrapper do (not the
+φ_GCN reference, whose ``VecNormalize(envs, ret=False)`` leaves rewards raw): it puts every
+task's reward on one scale (G's std ≈ 1), so a potential
 Φ ∈ [0, 1] is on the reward's own scale instead of 0.1–1% of a MuJoCo payout's. Dividing
 without centring keeps the reward's sign, and dividing by a positive number leaves the
 optimal policy unchanged.

@@ -6,7 +6,7 @@ vector env stepped on the host from inside the program (:mod:`dcnjax.envs.host`)
 checkpointed chunks (:class:`dcnjax.studies.runs.ResumableRun`; a resumed run restarts the games it
 had in flight). After training, each seed's final policy plays ``eval_games`` fresh games on
 the host, one per env, all their lives, actions sampled as in training: the mean of their
-true game scores is the run's final return (:func:`dcnjax.rl.host_rollout.play_games`). Learning
+true game scores is the run's final return (:func:`dcnjax.rl.host_rollout.play_episodes`). Learning
 uses clipped rewards; every report uses game scores. Records count agent steps
 (``env_steps``) and emulator frames (``frames``, 4 a step) apart.
 """
@@ -108,14 +108,14 @@ def check_flags(args: AtariArgs) -> dict[tuple[str, str], TrainConfig]:
 
 
 def evaluate_seeds(actor, state, seeds: list[int], game: str, args: AtariArgs, max_steps: int) -> list[np.ndarray]:
-    """Each seed's final policy: ``eval_games`` game scores (:func:`dcnjax.rl.host_rollout.play_games`)."""
+    """Each seed's final policy: ``eval_games`` game scores (:func:`dcnjax.rl.host_rollout.play_episodes`)."""
     scores = []
     for i, seed in enumerate(seeds):
         params, normalizer = jax.tree.map(lambda x: x[i], (state.params, state.normalizer))
         env = atari.AtariVector(game, args.eval_games, args.settings(episodic_life=False),
                                 seed=seed + EVALUATION_SEED_OFFSET)
         key = jax.random.PRNGKey(seed + EVALUATION_SEED_OFFSET)
-        scores.append(host_rollout.play_games(actor, params, normalizer, env, key, max_steps))
+        scores.append(host_rollout.play_episodes(actor, params, normalizer, env, key, max_steps))
         env.close()
     return scores
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from typing import Literal
 
+from dcnjax.envs.native_mujoco import is_native
 from dcnjax.studies import figures, published as published_lib, tables
 from dcnjax.studies.records import write_atomic
 
@@ -29,6 +30,19 @@ MODEL_CAVEAT = (
     "contact solver with Brax's solver settings. halfcheetah, hopper and walker2d observe what Gym "
     "observes (17, 11, 17 entries). The same tasks and reward terms, not the same numbers."
 )
+#: The same for Gymnasium's MuJoCo v5 tasks (dcnjax.envs.native_mujoco).
+NATIVE_CAVEAT = (
+    "Gymnasium's v5 tasks (native MuJoCo on EnvPool, checked step by step against Gymnasium's own) are "
+    "the maintained successors of Gym's v2 tasks: the same robots and reward terms, with v5's fixes and "
+    "a current MuJoCo, so closer than Brax's ports, still another version."
+)
+
+
+def model_caveat(records: list[dict]) -> str:
+    """The caveats of the env families ``records`` ran on (Brax's ports, Gymnasium's v5 tasks)."""
+    native = {r["env"] for r in records if is_native(r["env"])}
+    return " ".join(([MODEL_CAVEAT] if len(native) < len({r["env"] for r in records}) else [])
+                    + ([NATIVE_CAVEAT] if native else []))
 
 #: The published tables a report can set beside ours, by name.
 Published = Literal["seed_table3", "cleanrl_ppo", "seed_table2"]
@@ -40,11 +54,11 @@ def published_section(records: list[dict], which: Published) -> str:
     if which == "seed_table3":
         return ("\n## Beside the seed's Table 3\n\nTheirs: the seed's Table 3, means of 10 runs on Gym's MuJoCo v2 "
                 "tasks, no spread and no stated budget (the φ_GCN reference, whose PPO the seed follows, trains "
-                f"3M steps on them). {MODEL_CAVEAT} Compare orderings, not values.\n\n"
+                f"3M steps on them). {model_caveat(records)} Compare orderings, not values.\n\n"
                 + tables.published_comparison_table(records, published_lib.SEED_TABLE3))
     if which == "cleanrl_ppo":
         return ("\n## Beside Gym PPO\n\nTheirs: CleanRL's `ppo_continuous_action` after 1M steps on Gym's v4 "
-                f"tasks (3 seeds, mean ± std), set beside a run only at that budget. {MODEL_CAVEAT}\n\n"
+                f"tasks (3 seeds, mean ± std), set beside a run only at that budget. {model_caveat(records)}\n\n"
                 + tables.anchor_table(records, published_lib.CLEANRL_PPO_1M, "CleanRL PPO, 1M steps"))
     if which == "seed_table2":
         return ("\n## Beside the seed's Table 2 and the published PPO\n\nTheirs: the seed's Table 2, means of 10 "

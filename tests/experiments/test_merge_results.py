@@ -133,6 +133,19 @@ def test_an_undelayed_baseline_is_set_beside_gym_ppo(tmp_path):
     assert "## Beside" not in (out / "table.md").read_text()
 
 
+def test_gymnasiums_v5_tasks_stand_beside_the_seeds_rows_of_their_gym_tasks(tmp_path):
+    """A study of Gymnasium's Hopper-v5 (EnvPool) merges as an MJX one does: the seed's Hopper
+    row beside it, with the caveat of its own family (not Brax's)."""
+    (tmp_path / "v5").mkdir()
+    records_lib.append_records(tmp_path / "v5" / "results.jsonl", [
+        run("Hopper-v5", m, 100 + i, float(v)) for m, vs in SCORES["hopper"].items() for i, v in enumerate(vs)])
+    merge(tmp_path, tmp_path / "v5", "--out", tmp_path / "merged_v5")
+    text = (tmp_path / "merged_v5" / "table.md").read_text()
+    beside = text[text.index("## Beside"):]
+    assert f"| Hopper-v5 | 35.0 | 1550.4 | {np.mean(SCORES['hopper']['dcn']):.1f} | 2630.6 | 30.0 |" in beside
+    assert "EnvPool" in beside and "generalized" not in beside
+
+
 def test_bad_inputs_are_refused_in_one_line(tmp_path):
     write_parts(tmp_path)
     with pytest.raises(SystemExit, match="no results.jsonl"):
