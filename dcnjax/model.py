@@ -5,6 +5,7 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class DCN(nn.Module):
@@ -20,11 +21,17 @@ class DCN(nn.Module):
       hidden: width of the hidden layer (64, as the φ_GCN reference).
       classes: number of output classes (2).
       use_bias: add a bias after each ``X W`` product (eq. 13 has none; off by default).
+      weight_init: ``"lecun"`` (flax's default, zero biases) or ``"uniform"``: weights and biases
+        U(±1/√width), pygcn's ``GraphConvolution`` (the φ_GCN reference's).
+
+    The operator is a dense ``(n, n)`` matrix or any object with ``shape`` and ``@`` (the
+    chain operators of :mod:`dcnjax.episode_graph`).
     """
 
     hidden: int = 64
     classes: int = 2
     use_bias: bool = False
+    weight_init: str = "lecun"
 
     @nn.compact
     def __call__(self, operator: jax.Array, features: jax.Array) -> jax.Array:
@@ -41,11 +48,21 @@ class DCN(nn.Module):
 
     def _convolve(self, operator, x, width, name):
         """M X W, multiplied in the cheaper order: (M X) W when X is narrower than W."""
-        dense = nn.Dense(width, use_bias=False, name=name)
-        if x.shape[-1] < width:
-            out = dense(jnp.dot(operator, x))
+        if self.weight_init == "uniform":
+            bound = 1.0 / width ** 0.5
+            kernel_init = bias_init = lambda key, shape, dtype=jnp.float32: jax.random.uniform(
+                key, shape, dtype, -bound, bound)
         else:
-            out = jnp.dot(operator, dense(x))
+            kernel_init, bias_init = nn.initializers.lecun_normal(), nn.initializers.zeros
+        dense = nn.Dense(width, use_bias=False, kernel_init=kernel_init, name=name)
+        if x.shape[-1] < width:
+            out = dense(_multiply(operator, x))
+        else:
+            out = _multiply(operator, dense(x))
         if self.use_bias:
-            out = out + self.param(f"{name}_bias", nn.initializers.zeros, (width,))
+            out = out + self.param(f"{name}_bias", bias_init, (width,))
         return out
+
+
+def _multiply(operator, x):
+    return jnp.dot(operator, x) if isinstance(operator, (jax.Array, np.ndarray)) else operator @ x

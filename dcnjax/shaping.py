@@ -37,6 +37,7 @@ from dcnjax.graph import (
     node_labels,
     propagation_weights,
 )
+from dcnjax.episode_graph import SIGMOID_THRESHOLD
 from dcnjax.losses import DCNLoss, dcn_loss
 from dcnjax.model import DCN
 from dcnjax.operators import DIGRAPH_VARIANTS, digraph_operator_and_pagerank, gcn_operator
@@ -47,6 +48,17 @@ POTENTIALS: tuple[str, ...] = ("beta", "alpha_beta")
 GRAPH_STATISTICS: tuple[str, ...] = ("running", "frozen")
 GRAPH_FEATURES: tuple[str, ...] = ("observation", "frame", "embedding")
 POTENTIAL_CONTROLS: tuple[str, ...] = ("none", "shuffled", "constant")
+SHAPING_GRAPH_MODES: tuple[str, ...] = GRAPH_MODES + ("episode",)
+SHAPING_LABEL_MODES: tuple[str, ...] = LABEL_MODES + ("payout",)
+PROPAGATIONS: tuple[str, ...] = ("normalized", "laplacian")
+FIT_SCHEDULES: tuple[str, ...] = ("iteration", "episode")
+NETWORK_INITS: tuple[str, ...] = ("lecun", "uniform")
+POTENTIAL_OPERATORS: tuple[str, ...] = ("graph", "identity")
+SHAPED_ADVANTAGES: tuple[str, ...] = ("gae", "monte_carlo")
+#: The reference recipe's α (the weight of PPO's own A in the mix, our δ): what its README
+#: passes (``--gcn_alpha 0.6``), and what its code uses (PPO's default 1.0: ``main.py`` never
+#: passes ``gcn_alpha`` to ``algo.PPO``, so its φ_GCN trains as plain PPO).
+ALPHA_SOURCES: dict[str, float] = {"intended": 0.6, "released": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,22 +82,41 @@ class ShapingConfig:
     """Φ = β, the DCN's class-1 probability; or eq. 9's Φ = α·β with α = ξ / max ξ."""
     eta: float = 10.0
     """Weight η of the propagation loss (eq. 16; Table 1's λ)."""
+    propagation: Literal["normalized", "laplacian"] = "normalized"
+    """ℓ_prop: eq. 16 over the counts normalised to sum 1 (normalized), or the reference's
+    unnormalised φ₁ᵀ(D − A)φ₁ of the class-1 probability over the chain (laplacian, a sum over
+    edges; graph_mode="episode" only)."""
     hidden: int = 64
     """Hidden width of the two-layer DCN (eq. 13)."""
+    network_bias: bool = False
+    """Biases in the network's two layers (eq. 13 has none; the reference's pygcn GCN has them)."""
+    network_init: Literal["lecun", "uniform"] = "lecun"
+    """Initial weights: lecun normal with zero biases, or pygcn's U(±1/√width) for both."""
+    potential_operator: Literal["graph", "identity"] = "graph"
+    """Φ read through the graph's operator (graph), or through the identity adjacency, the
+    network as an MLP on a state's features (identity: the reference's Φ = exp(GCN(H, I))[:, 1];
+    graph_mode="episode" only)."""
     classes: int = 2
     """Output classes of the DCN (Φ reads class 1)."""
     label_source: Literal["return", "reward"] = "return"
     """Label each node by its mean return-to-go or its mean reward (dcnjax.graph.node_labels)."""
-    label_mode: Literal["rank", "minmax", "positive"] = "rank"
-    """How the nodes' values become labels in [0, 1]."""
+    label_mode: Literal["rank", "minmax", "positive", "payout"] = "rank"
+    """How the nodes' values become labels in [0, 1]; payout (graph_mode="episode" only): the
+    reference's, node 0 class 0 and every paying or last node class 1 where its payout ≥
+    payout_threshold (dcnjax.episode_graph.payout_labels)."""
+    payout_threshold: float = SIGMOID_THRESHOLD
+    """label_mode="payout": a payout's class is 1 from this on (8.31777: where the reference's
+    long(sigmoid(2r)) turns 1 in float32)."""
     label_prior: float = 10.0
     """Visits' worth of shrinkage of each node's value towards the overall mean."""
     label_min_visits: float = 10.0
     """Visits a node needs to be labelled."""
     graph_nodes: int = 256
     """Nodes of the transition graph (a power of two for simhash)."""
-    graph_mode: Literal["abstract", "trajectory"] = "abstract"
-    """Nodes are cells of state space (abstract) or the batch's own states (trajectory)."""
+    graph_mode: Literal["abstract", "trajectory", "episode"] = "abstract"
+    """Nodes are cells of state space (abstract), the batch's own states (trajectory), or the
+    steps of each env's current episode, a chain rebuilt every episode (episode: the φ_GCN
+    reference's graph, dcnjax.episode_graph; its features are not normalised again)."""
     graph_assignment: Literal["simhash", "centroids"] = "simhash"
     """How a state finds its node in abstract mode: random-projection signs or nearest centroid."""
     graph_decay: float = 1.0
@@ -101,10 +132,13 @@ class ShapingConfig:
     """Normalise the graph's states by running statistics (the policy's, or with graph_features frame/embedding their own), or by a copy frozen after graph_freeze_iteration (then an observation or frame keeps its node; an embedding still moves as the policy learns)."""
     graph_freeze_iteration: int = 10
     """Iteration after which "frozen" statistics stop following the policy's."""
+    fit_schedule: Literal["iteration", "episode"] = "iteration"
+    """Fit the network dcn_steps steps every dcn_every iterations (iteration), or one step on
+    each episode's chain as it ends (episode: graph_mode="episode" only, the reference's)."""
     dcn_every: int = 1
-    """Fit the DCN every this many iterations."""
+    """Fit the DCN every this many iterations (fit_schedule="iteration")."""
     dcn_steps: int = 20
-    """Adam steps per DCN fit."""
+    """Adam steps per DCN fit (fit_schedule="iteration")."""
     dcn_learning_rate: float = 3e-3
     """Adam step size of the DCN fit."""
     label_lambda: float = 1.0
@@ -112,11 +146,18 @@ class ShapingConfig:
     scale: float = 1.0
     """Multiplies F before it enters the shaped advantage."""
     delta: float = 0.9
-    """The advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ) (Table 1: 0.9)."""
+    """The advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ) (Table 1: 0.9; the reference's α,
+    ALPHA_SOURCES)."""
+    shaped_advantage: Literal["gae", "monte_carlo"] = "gae"
+    """A_Φ = GAE(r + F; V) (gae), or the reference's A_comb (monte_carlo): the λ = 1 sum of
+    r_t + γΦ(s_{t+1}) − Φ(s_t), bootstrapped from V where a segment is cut, which telescopes to
+    the discounted return minus Φ(s_t) (dcnjax.rl.advantages.monte_carlo_advantage)."""
     shaped_critic: bool = False
     """Bootstrap A_Φ from a second critic trained on r + F (off: A_Φ = GAE(r + F; V))."""
     potential_control: Literal["none", "shuffled", "constant"] = "none"
-    """Negative control: shape with Φ permuted across nodes once per run, or with its mean everywhere."""
+    """Negative control: shape with Φ permuted across nodes once per run, or with its mean everywhere
+    (with shaped_advantage="monte_carlo" a constant Φ leaves the mix of A with the normalised
+    Monte-Carlo return: the reference recipe's control)."""
 
     def __post_init__(self):
         if validation.is_deferred():
@@ -125,8 +166,13 @@ class ShapingConfig:
         validation.check_choice("variant", self.variant, DIGRAPH_VARIANTS)
         validation.check_choice("potential", self.potential, POTENTIALS)
         validation.check_choice("label_source", self.label_source, LABEL_SOURCES)
-        validation.check_choice("label_mode", self.label_mode, LABEL_MODES)
-        validation.check_choice("graph_mode", self.graph_mode, GRAPH_MODES)
+        validation.check_choice("label_mode", self.label_mode, SHAPING_LABEL_MODES)
+        validation.check_choice("graph_mode", self.graph_mode, SHAPING_GRAPH_MODES)
+        validation.check_choice("propagation", self.propagation, PROPAGATIONS)
+        validation.check_choice("fit_schedule", self.fit_schedule, FIT_SCHEDULES)
+        validation.check_choice("network_init", self.network_init, NETWORK_INITS)
+        validation.check_choice("potential_operator", self.potential_operator, POTENTIAL_OPERATORS)
+        validation.check_choice("shaped_advantage", self.shaped_advantage, SHAPED_ADVANTAGES)
         validation.check_choice("graph_assignment", self.graph_assignment, ASSIGNMENTS)
         validation.check_choice("graph_statistics", self.graph_statistics, GRAPH_STATISTICS)
         validation.check_choice("graph_features", self.graph_features, GRAPH_FEATURES)
@@ -152,13 +198,53 @@ class ShapingConfig:
         validation.check_unit_interval("label_lambda", self.label_lambda)
         validation.check_unit_interval("delta", self.delta)
         validation.check_unit_interval("graph_decay", self.graph_decay, closed_low=False)
+        if not (isinstance(self.payout_threshold, (int, float)) and abs(self.payout_threshold) < float("inf")):
+            raise ValueError(f"payout_threshold must be a finite number, got {self.payout_threshold!r}")
+        episode = self.graph_mode == "episode"
+        needs_episode = {"label_mode": ("payout", self.label_mode), "propagation": ("laplacian", self.propagation),
+                         "fit_schedule": ("episode", self.fit_schedule),
+                         "potential_operator": ("identity", self.potential_operator)}
+        for name, (value, got) in needs_episode.items():
+            if episode != (got == value):
+                raise ValueError(
+                    f"graph_mode='episode' and {name}={value!r} go together (the reference recipe, "
+                    f"dcnjax.shaping.reference_recipe), got graph_mode={self.graph_mode!r}, {name}={got!r}")
+        if episode and self.potential_control == "shuffled":
+            raise ValueError("potential_control='shuffled' needs a graph of fixed nodes; with graph_mode='episode' "
+                             "use 'constant' (the Monte-Carlo-mix control)")
         if self.graph_mode == "abstract" and self.graph_assignment == "simhash" and self.graph_nodes & (self.graph_nodes - 1):
             raise ValueError(f"graph_assignment='simhash' needs graph_nodes to be a power of two, got {self.graph_nodes}")
 
     @property
     def model(self) -> DCN:
         """The eq.-13 network these settings describe."""
-        return DCN(hidden=self.hidden, classes=self.classes)
+        return DCN(hidden=self.hidden, classes=self.classes, use_bias=self.network_bias, weight_init=self.network_init)
+
+    @property
+    def recipe(self) -> str:
+        """``"reference"`` for the φ_GCN reference's graph and training (graph_mode="episode",
+        :func:`reference_recipe`), else ``"ours"``."""
+        return "reference" if self.graph_mode == "episode" else "ours"
+
+
+def reference_recipe(alpha_source: str = "intended", **overrides) -> ShapingConfig:
+    """The φ_GCN reference's shaping (github:mklissa/phi_gcn at 7666abe; docs/method.md §14) as
+    named options, each a field of its own: the per-episode chain graph of the actor's hidden
+    features (graph_mode="episode", graph_features="embedding"), the payout labels with their
+    sigmoid threshold, the unnormalised ℓ_prop (η = 10), a two-layer GCN of 64 hidden units with
+    biases and pygcn's initialisation, one Adam step (lr 1e-3) per finished episode, Φ through
+    the identity adjacency, and A_comb mixed with A at α = ``ALPHA_SOURCES[alpha_source]``
+    (``"intended"`` 0.6, ``"released"`` 1.0). ``operator`` "dcn" (the default, as
+    everywhere) is φ_DCN-ref, eq. 11's operator on the directed chain; "gcn" φ_GCN-ref, D̃⁻¹(A + I)
+    on the undirected chain."""
+    validation.check_choice("alpha_source", alpha_source, tuple(ALPHA_SOURCES))
+    settings = dict(
+        operator="dcn", graph_mode="episode", graph_features="embedding", label_mode="payout",
+        payout_threshold=SIGMOID_THRESHOLD, propagation="laplacian", eta=10.0, hidden=64, network_bias=True,
+        network_init="uniform", fit_schedule="episode", dcn_learning_rate=1e-3, potential_operator="identity",
+        shaped_advantage="monte_carlo", delta=ALPHA_SOURCES[alpha_source], shaped_critic=False,
+    )
+    return ShapingConfig(**{**settings, **overrides})
 
 
 DEFAULT_CONFIG = ShapingConfig()

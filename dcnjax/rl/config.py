@@ -23,11 +23,12 @@ from dcnjax.envs.mujoco import ENVIRONMENTS
 from dcnjax.rl import evaluation, health
 from dcnjax.rl.policy import ACTIVATIONS
 from dcnjax.rl.ppo import GRAD_CLIPS
-from dcnjax.shaping import ShapingConfig
+from dcnjax.shaping import ShapingConfig, reference_recipe
 
 METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
 LEARNING_RATE_SCHEDULES: tuple[str, ...] = ("constant", "linear")
 ADVANTAGE_NORMALIZATIONS: tuple[str, ...] = ("batch", "minibatch")
+POLICY_DISTRIBUTIONS: tuple[str, ...] = ("tanh_normal", "gaussian")
 Method = Literal["none", "gcn", "dcn"]
 
 
@@ -104,6 +105,8 @@ class TrainConfig:
     """Multiplies the (normalised) reward."""
     normalize_observations: bool = True
     """Normalise observations by running statistics (the first batch is then a warm-up)."""
+    observation_clip: float = float("inf")
+    """Clip of the normalised observations, ±this (inf: none; the φ_GCN reference's VecNormalize: 5)."""
     normalize_rewards: bool = True
     """Divide the reward by a running std of its discounted return (every method)."""
     reward_clip: float = 10.0
@@ -114,6 +117,12 @@ class TrainConfig:
     """Hidden layer widths of the critic MLP(s)."""
     activation: Literal["swish", "tanh"] = "swish"
     """Hidden activation of the policy and critic MLPs (swish: Brax's; tanh: the PPO references')."""
+    policy_distribution: Literal["tanh_normal", "gaussian"] = "tanh_normal"
+    """Continuous actions from Brax's tanh-normal (a state-dependent std), or the PPO references'
+    Gaussian with a state-independent log-std, normc-initialised networks (dcnjax.rl.policy.gaussian_actor_critic)."""
+    time_limit_as_termination: bool = False
+    """Treat a time-limit end as a termination: no bootstrap across it (the φ_GCN reference's
+    masks, which zero at every done); off: a truncation bootstraps from its true successor."""
     eval_every: int = 0
     """Updates between evaluations of the deterministic policy (0: a tenth of the run's updates,
     so at least 10 evaluations); the last update is always evaluated."""
@@ -188,6 +197,7 @@ def validate(c: TrainConfig) -> None:
     validation.check_choice("activation", c.activation, tuple(ACTIVATIONS))
     validation.check_choice("grad_clip", c.grad_clip, GRAD_CLIPS)
     validation.check_choice("advantage_normalization", c.advantage_normalization, ADVANTAGE_NORMALIZATIONS)
+    validation.check_choice("policy_distribution", c.policy_distribution, POLICY_DISTRIBUTIONS)
     for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length", "unrolls_per_batch",
                  "num_minibatches", "update_epochs"):
         validation.check_positive_int(name, getattr(c, name))
@@ -207,7 +217,7 @@ def validate(c: TrainConfig) -> None:
         )
     for name in ("learning_rate", "clip_eps", "reward_scale", "adam_eps"):
         _positive(name, getattr(c, name))
-    for name in ("max_grad_norm", "reward_clip"):  # inf: no clipping
+    for name in ("max_grad_norm", "reward_clip", "observation_clip"):  # inf: no clipping
         value = getattr(c, name)
         if not (isinstance(value, (int, float)) and value > 0):
             raise ValueError(f"{name} must be a positive number (inf for none), got {value!r}")
@@ -271,6 +281,14 @@ def _atari(**settings) -> TrainConfig:
 #: 2,048 steps from 16 envs × 128 instead of 1 env × 2,048; not the reference's recipe, which
 #: keeps the lr constant, clips at 0.1 and leaves rewards raw, where ``paper`` decays the lr
 #: linearly, clips at 0.2 and normalises rewards (docs/choices.md).
+#: ``reference``: the φ_GCN reference's own protocol (github:mklissa/phi_gcn's README command,
+#: docs/method.md §14): 1 env × 2,048 steps, 10 epochs of 32 minibatches, clip 0.1, a constant lr
+#: 3e-4, entropy 0, one global gradient norm of 0.5, Adam ε 1e-5, observations normalised and
+#: clipped at ±5, raw rewards, a state-independent log-std Gaussian over 64×64 tanh networks,
+#: every episode end a termination, 3M steps; value_coef 1.0 because our value loss carries the
+#: ½ its MSE lacks (1.0 · ½E[(G − V)²] = its 0.5 · E[(G − V)²]); and its shaping
+#: (:func:`dcnjax.shaping.reference_recipe`, α = 0.6). The score it reports, the last 100
+#: training episodes' mean, is every run's ``recent_return``.
 #: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
 #: the positive control on the delayed-reward corridor (small enough for a test). ``atari``: the
 #: seed's Atari setting (:func:`_atari`), 10M agent steps; ``atari_cpu``: the same at 32 steps
@@ -293,6 +311,14 @@ PRESETS: dict[str, TrainConfig] = {
         num_envs=16, unroll_length=128, num_minibatches=32, update_epochs=10, learning_rate=3e-4,
         learning_rate_schedule="linear", entropy_coef=0.0, clip_eps=0.2, max_grad_norm=0.5, gamma=0.99,
         gae_lambda=0.95, total_steps=3_000_000, policy_hidden=(64, 64), value_hidden=(64, 64), activation="tanh",
+    ),
+    "reference": TrainConfig(
+        num_envs=1, unroll_length=2048, num_minibatches=32, update_epochs=10, learning_rate=3e-4,
+        learning_rate_schedule="constant", clip_eps=0.1, entropy_coef=0.0, gamma=0.99, gae_lambda=0.95,
+        value_coef=1.0, max_grad_norm=0.5, grad_clip="global", adam_eps=1e-5, observation_clip=5.0,
+        normalize_rewards=False, policy_hidden=(64, 64), value_hidden=(64, 64), activation="tanh",
+        policy_distribution="gaussian", time_limit_as_termination=True, total_steps=3_000_000, eval_envs=16,
+        shaping=reference_recipe("intended"),
     ),
     "atari": _atari(total_steps=10_000_000, shaping=ShapingConfig(graph_features="frame")),
     "atari_cpu": _atari(

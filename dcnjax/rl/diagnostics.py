@@ -28,11 +28,15 @@ from dcnjax.rl.advantages import gae
 #: ``label_min_visits`` times; ``dcn_supervised`` the DCN's eq.-15 cross-entropy;
 #: ``label_entropy`` the labels' mean binary entropy (that cross-entropy's floor);
 #: ``visited_node_fraction`` the share of nodes the batch's states fall in;
-#: ``labelled_node_fraction`` the share of nodes labelled. NaN where undefined (e.g. a
+#: ``labelled_node_fraction`` the share of nodes labelled; in the reference recipe
+#: (``graph_mode="episode"``) ``class1_share`` the share of class 1 among the labelled nodes of
+#: the episodes fitted, ``episode_fits`` how many were (one step each), and Spearman(Φ, the
+#: discounted return to the cut) over the batch's states. NaN where undefined (e.g. a
 #: constant Φ).
 NAMES: tuple[str, ...] = (
     "shaping_to_reward_std", "shaping_advantage_share", "advantage_correlation", "potential_return_spearman",
-    "dcn_supervised", "label_entropy", "visited_node_fraction", "labelled_node_fraction",
+    "dcn_supervised", "label_entropy", "visited_node_fraction", "labelled_node_fraction", "class1_share",
+    "episode_fits",
 )
 
 

@@ -14,6 +14,7 @@ state has one structure).
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import flax.linen as nn
@@ -54,8 +55,8 @@ class ActorCritic(NamedTuple):
         critic's value when ``shaped`` (static) is true, else ``V`` again.
       deterministic: ``(params, normalizer, obs) -> action``, the action evaluation plays (the
         distribution's mode); optional, only :mod:`dcnjax.rl.evaluation` needs it.
-      features: ``(params, obs) -> embedding``, the policy's learned features of a state
-        (optional; the graph's ``graph_features="embedding"`` reads them).
+      features: ``(params, normalizer, obs) -> embedding``, the policy's learned features of a
+        state (optional; the graph's ``graph_features="embedding"`` reads them).
     """
 
     init: Callable[[jax.Array, jax.Array, jax.Array], Any]
@@ -73,14 +74,21 @@ def mlp_actor_critic(
     policy_hidden: tuple[int, ...],
     value_hidden: tuple[int, ...],
     normalize_observations: bool = True,
+    observation_clip: float = float("inf"),
     activation: str = "swish",
 ) -> ActorCritic:
     """Brax's PPO networks for continuous actions: MLP policy → tanh-normal, MLP critics, with
-    hidden activation ``activation`` (:data:`ACTIVATIONS`)."""
+    hidden activation ``activation`` (:data:`ACTIVATIONS`); normalised observations clipped to
+    ±``observation_clip`` (inf: not clipped)."""
     if activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
     hidden_activation = ACTIVATIONS[activation]
-    normalize = running_statistics.normalize if normalize_observations else brax_types.identity_observation_preprocessor
+    if not normalize_observations:
+        normalize = brax_types.identity_observation_preprocessor
+    elif np.isinf(observation_clip):
+        normalize = running_statistics.normalize
+    else:
+        normalize = functools.partial(running_statistics.normalize, max_abs_value=float(observation_clip))
     nets = ppo_networks.make_ppo_networks(
         obs_size,
         action_size,
@@ -120,6 +128,133 @@ def mlp_actor_critic(
         return dist.mode(nets.policy_network.apply(normalizer, params["policy"], obs))
 
     return ActorCritic(init=init, act=act, evaluate=evaluate, values=values, deterministic=deterministic)
+
+
+def normc(gain: float = 1.0):
+    """The PPO references' "normc" initialiser (OpenAI baselines; the φ_GCN reference's
+    MuJoCo networks): a standard normal matrix whose every column (one output unit's weights)
+    is scaled to norm ``gain``."""
+    def init(key, shape, dtype=jnp.float32):
+        w = jax.random.normal(key, shape, dtype)
+        return w * gain / jnp.sqrt(jnp.sum(w * w, axis=0, keepdims=True))
+    return init
+
+
+class _MLP(nn.Module):
+    """Hidden layers of ``hidden`` widths with ``activation``, normc-initialised, zero biases;
+    returns the last hidden layer's activations."""
+
+    hidden: tuple[int, ...]
+    activation: Callable[[jax.Array], jax.Array]
+
+    @nn.compact
+    def __call__(self, x):
+        for width in self.hidden:
+            x = self.activation(nn.Dense(width, kernel_init=normc(1.0))(x))
+        return x
+
+
+class _GaussianPolicy(nn.Module):
+    """An MLP to the mean of a Gaussian and a state-independent log-std (one parameter per
+    action dimension, starting at 0), the PPO references' MuJoCo policy."""
+
+    hidden: tuple[int, ...]
+    action_size: int
+    activation: Callable[[jax.Array], jax.Array]
+
+    def setup(self):
+        self.body = _MLP(self.hidden, self.activation)
+        self.mean = nn.Dense(self.action_size, kernel_init=normc(1.0))
+        self.log_std = self.param("log_std", nn.initializers.zeros, (self.action_size,))
+
+    def __call__(self, x):
+        h = self.body(x)
+        return self.mean(h), jnp.broadcast_to(self.log_std, h.shape[:-1] + (self.action_size,)), h
+
+
+class _Critic(nn.Module):
+    """An MLP to one value."""
+
+    hidden: tuple[int, ...]
+    activation: Callable[[jax.Array], jax.Array]
+
+    @nn.compact
+    def __call__(self, x):
+        return nn.Dense(1, kernel_init=normc(1.0))(_MLP(self.hidden, self.activation)(x))[..., 0]
+
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def gaussian_actor_critic(
+    obs_size: int,
+    action_size: int,
+    *,
+    policy_hidden: tuple[int, ...],
+    value_hidden: tuple[int, ...],
+    normalize_observations: bool = True,
+    observation_clip: float = float("inf"),
+    activation: str = "tanh",
+) -> ActorCritic:
+    """The PPO references' MuJoCo actor-critic (Schulman et al. 2017; the φ_GCN reference's
+    ``MLPBase`` + ``DiagGaussian``): separate policy and critic MLPs, normc-initialised, and a
+    Gaussian policy N(μ(s), diag σ²) whose log σ is a free parameter per action dimension,
+    independent of the state, starting at 0.
+
+    The raw sample is what the log-probability is of; the env gets it clipped to [−1, 1] (the
+    reference sends the raw sample, and MuJoCo clamps the controls of these tasks to the same
+    range: only a control cost on the unclipped action would differ). Observations are
+    normalised by the running statistics and clipped to ±``observation_clip`` (the reference's
+    ``VecNormalize``: ±5). ``features`` gives the policy's last hidden activations, the
+    reference's node features (``graph_features="embedding"``). log π(a|s) = Σ_i [−½((a_i −
+    μ_i)/σ_i)² − log σ_i − ½ log 2π]; H = Σ_i (½ + ½ log 2π + log σ_i), exact."""
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
+    act_fn = ACTIVATIONS[activation]
+    policy = _GaussianPolicy(tuple(policy_hidden), action_size, act_fn)
+    critic = _Critic(tuple(value_hidden), act_fn)
+    clip = None if np.isinf(observation_clip) else float(observation_clip)
+    dummy = jnp.zeros((1, obs_size), jnp.float32)
+
+    def prepare(normalizer, obs):
+        if not normalize_observations:
+            return obs
+        return running_statistics.normalize(obs, normalizer, max_abs_value=clip)
+
+    def init(k_policy, k_value, k_shaped_value):
+        return {"policy": policy.init(k_policy, dummy), "value": critic.init(k_value, dummy),
+                "shaped_value": critic.init(k_shaped_value, dummy)}
+
+    def distribution(params, normalizer, obs):
+        mean, log_std, _ = policy.apply(params["policy"], prepare(normalizer, obs))
+        return mean, log_std
+
+    def log_prob(mean, log_std, a):
+        z = (a - mean) * jnp.exp(-log_std)
+        return jnp.sum(-0.5 * z * z - log_std - 0.5 * _LOG_2PI, axis=-1)
+
+    def act(params, normalizer, obs, key) -> Action:
+        mean, log_std = distribution(params, normalizer, obs)
+        raw = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+        return Action(action=jnp.clip(raw, -1.0, 1.0), raw_action=raw, log_prob=log_prob(mean, log_std, raw))
+
+    def evaluate(params, normalizer, obs, raw_action, key):
+        mean, log_std = distribution(params, normalizer, obs)
+        return log_prob(mean, log_std, raw_action), jnp.sum(0.5 + 0.5 * _LOG_2PI + log_std, axis=-1)
+
+    def values(params, normalizer, obs, shaped: bool):
+        x = prepare(normalizer, obs)
+        v = critic.apply(params["value"], x)
+        return v, (critic.apply(params["shaped_value"], x) if shaped else v)
+
+    def deterministic(params, normalizer, obs):
+        return jnp.clip(distribution(params, normalizer, obs)[0], -1.0, 1.0)
+
+    def features(params, normalizer, obs):
+        return policy.apply(params["policy"], prepare(normalizer, obs))[2]
+
+    return ActorCritic(init=init, act=act, evaluate=evaluate, values=values, deterministic=deterministic,
+                       features=features)
 
 
 class _Categorical:
@@ -271,11 +406,11 @@ def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int, conv: str |
             "shaped_value": critic.init(k_shaped_value, features),
         }
 
-    def features(params, obs):
+    def features(params, normalizer, obs):
         return trunk.apply(params["policy"]["trunk"], obs)
 
     def logits(params, obs):
-        return actor.apply(params["policy"]["actor"], features(params, obs))
+        return actor.apply(params["policy"]["actor"], features(params, None, obs))
 
     def act(params, normalizer, obs, key) -> Action:
         out = logits(params, obs)
@@ -287,7 +422,7 @@ def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int, conv: str |
         return dist.log_prob(out, raw_action), dist.entropy(out, key)
 
     def values(params, normalizer, obs, shaped: bool):
-        h = features(params, obs)
+        h = features(params, normalizer, obs)
         v = critic.apply(params["value"], h)[..., 0]
         return v, (critic.apply(params["shaped_value"], h)[..., 0] if shaped else v)
 

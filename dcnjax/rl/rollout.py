@@ -120,3 +120,47 @@ def as_segments(tree: Any, segments: int) -> Any:
         return jnp.moveaxis(x, 0, 2).reshape((steps // segments, n * segments) + x.shape[3:])
 
     return jax.tree.map(cut, tree)
+
+
+#: Training episodes the reference's score averages (``control/main.py:128``, ``deque(maxlen=100)``).
+RECENT_EPISODES = 100
+
+
+@struct.dataclass
+class RecentReturns:
+    """The undelayed returns of the last :data:`RECENT_EPISODES` training episodes, a ring
+    buffer (``count``: episodes finished so far; slot ``k % size`` holds the k-th)."""
+
+    returns: jax.Array
+    count: jax.Array
+
+    def mean(self) -> jax.Array:
+        """The mean of the buffered returns, the φ_GCN reference's score (NaN before any episode)."""
+        filled = jnp.arange(self.returns.shape[0]) < self.count
+        return jnp.where(self.count > 0, jnp.sum(jnp.where(filled, self.returns, 0.0)) / jnp.maximum(
+            jnp.minimum(self.count, self.returns.shape[0]), 1), jnp.nan)
+
+
+def no_recent_returns(size: int = RECENT_EPISODES) -> RecentReturns:
+    return RecentReturns(returns=jnp.zeros((size,), jnp.float32), count=jnp.zeros((), jnp.int32))
+
+
+def record_returns(recent: RecentReturns, start: jax.Array, true_reward: jax.Array, done: jax.Array) -> RecentReturns:
+    """``recent`` with the episodes a batch finished, in the order they finished (time-major,
+    env by env within a step). ``start``: each env's undelayed return before the batch,
+    ``(num_envs,)``; ``true_reward`` and ``done``: the batch's, ``(T, num_envs)``."""
+
+    def step(running, inputs):
+        r, d = inputs
+        total = running + r
+        return total * (1 - d), total
+
+    _, totals = jax.lax.scan(step, start, (true_reward, done.astype(true_reward.dtype)))
+    ended = done.reshape(-1).astype(bool)
+    rank = jnp.cumsum(ended) - 1  # the k-th episode of the batch
+    finished = jnp.sum(ended)
+    size = recent.returns.shape[0]
+    keep = ended & (rank >= finished - size)  # a batch of more episodes than slots keeps its last ones
+    slots = jnp.where(keep, (recent.count + rank) % size, size)  # out of range: dropped
+    returns = recent.returns.at[slots].set(totals.reshape(-1).astype(jnp.float32), mode="drop")
+    return RecentReturns(returns=returns, count=recent.count + finished.astype(jnp.int32))

@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -68,14 +69,14 @@ import optax
 from brax.training.acme import running_statistics, specs
 from flax import struct
 
-from dcnjax import graph as graph_lib, shaping as shaping_lib
+from dcnjax import episode_graph, graph as graph_lib, shaping as shaping_lib
 from dcnjax.envs import mujoco as dcn_envs, native_mujoco
 from dcnjax.rl import arms as arms_lib, devices as devices_lib, diagnostics, evaluation, health, host_rollout, ppo
 from dcnjax.rl import reward_normalization as reward_norm, rollout as rollout_lib
-from dcnjax.rl.advantages import gae, mix_advantages, standardize
+from dcnjax.rl.advantages import gae, mix_advantages, monte_carlo_advantage, standardize
 from dcnjax.rl.config import TrainConfig
-from dcnjax.rl.policy import ActorCritic, cnn_actor_critic, mlp_actor_critic
-from dcnjax.rl.rollout import FinishedEpisodes, Rollout, RunningReturns
+from dcnjax.rl.policy import ActorCritic, cnn_actor_critic, gaussian_actor_critic, mlp_actor_critic
+from dcnjax.rl.rollout import FinishedEpisodes, RecentReturns, Rollout, RunningReturns
 
 Metrics = dict[str, jax.Array]
 ProgressFn = Callable[[dict[str, Any]], None]
@@ -88,10 +89,12 @@ LEARN_METRICS: tuple[str, ...] = (
 ) + ppo.METRICS + diagnostics.NAMES
 #: Every per-iteration metric a run reports. ``return_std`` is the running std of the
 #: discounted return that the reward is divided by (1 without reward normalisation);
+#: ``recent_return`` the mean undelayed return of the last 100 training episodes (the φ_GCN
+#: reference's score, :class:`~dcnjax.rl.rollout.RecentReturns`);
 #: ``nonfinite`` the iteration's :mod:`dcnjax.rl.health` bit mask (0 when healthy),
 #: ``skipped_updates`` the run's count so far.
 METRIC_NAMES: tuple[str, ...] = (
-    "iteration", "env_steps", "true_return", "delayed_return", "episodes", "true_return_sum", "reward_mean",
+    "iteration", "env_steps", "true_return", "delayed_return", "episodes", "true_return_sum", "recent_return", "reward_mean",
     "return_std", "nonfinite", "skipped_updates", "eval_return", "eval_return_std",
 ) + LEARN_METRICS
 #: Folded into an iteration's key for its evaluation's key.
@@ -145,6 +148,7 @@ class TrainState:
     env_steps: jax.Array
     episode_returns: RunningReturns  # each env's running (undelayed and delayed) return
     last_true_return: jax.Array  # mean return of the most recently completed episodes
+    recent_returns: RecentReturns  # the last 100 training episodes' undelayed returns
     last_delayed_return: jax.Array
     skipped_updates: jax.Array  # iterations whose update was discarded (dcnjax.rl.health)
     halted: jax.Array  # set by a bad update under on_nonfinite="stop"
@@ -156,6 +160,7 @@ class Shaped(NamedTuple):
 
     state: ShapingState
     F: jax.Array
+    potentials: tuple[jax.Array, jax.Array]  # Φ(s) and Φ(s') of the batch's steps, as they shape
     stats: Metrics
     ok: dict[str, jax.Array]  # health flags of the stages (dcnjax.rl.health.QUANTITIES)
 
@@ -187,8 +192,8 @@ def check_host_env(config: TrainConfig, env, mesh) -> None:
 
 
 def graph_features(shaping: shaping_lib.ShapingConfig, actor: ActorCritic, obs_shape: tuple[int, ...]):
-    """``graph_features``' function ``(params, obs) -> features``, or ``None`` for the
-    observations themselves (which must then be vectors)."""
+    """``graph_features``' function ``(params, normalizer, obs) -> features``, or ``None`` for
+    the observations themselves (which must then be vectors)."""
     if shaping.graph_features == "observation":
         if len(obs_shape) != 1:
             raise ValueError(
@@ -200,10 +205,20 @@ def graph_features(shaping: shaping_lib.ShapingConfig, actor: ActorCritic, obs_s
         if len(obs_shape) < 3:
             raise ValueError(f"graph_features='frame' needs frame stacks (stack, H, W), got shape {obs_shape}")
         graph_lib.pooled_frame(jnp.zeros((1, *obs_shape), jnp.uint8), shaping.graph_frame_size)  # checks the size
-        return lambda params, obs: graph_lib.pooled_frame(obs, shaping.graph_frame_size)
+        return lambda params, normalizer, obs: graph_lib.pooled_frame(obs, shaping.graph_frame_size)
     if actor.features is None:
-        raise ValueError("graph_features='embedding' needs an actor-critic with features (e.g. cnn_actor_critic)")
-    return lambda params, obs: actor.features(params, obs)
+        raise ValueError("graph_features='embedding' needs an actor-critic with features (cnn_actor_critic, or "
+                         "gaussian_actor_critic: --policy-distribution gaussian)")
+    return actor.features
+
+
+def continuous_actor_critic(config: TrainConfig, obs_size: int, action_size: int) -> ActorCritic:
+    """The config's actor-critic for continuous actions: Brax's tanh-normal MLPs, or the PPO
+    references' Gaussian with a state-independent log-std (``policy_distribution``)."""
+    make = gaussian_actor_critic if config.policy_distribution == "gaussian" else mlp_actor_critic
+    return make(obs_size, action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
+                normalize_observations=config.normalize_observations, observation_clip=config.observation_clip,
+                activation=config.activation)
 
 
 def seed_keys(seeds) -> jax.Array:
@@ -340,10 +355,7 @@ def make_trainer(
         if env.num_actions is not None:  # frames and discrete actions (Atari)
             actor = actor_critic or cnn_actor_critic(obs_shape, env.num_actions)
         else:
-            actor = actor_critic or mlp_actor_critic(
-                obs_shape[0], env.action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
-                normalize_observations=config.normalize_observations, activation=config.activation,
-            )
+            actor = actor_critic or continuous_actor_critic(config, obs_shape[0], env.action_size)
         eval_env = env.evaluation_env(config.eval_envs) if config.eval_envs else None
         collect = collect or host_rollout.collect
     else:
@@ -352,14 +364,12 @@ def make_trainer(
         )
         train_env = dcn_envs.training_env(base_env, config.num_envs)
         obs_shape = (dcn_envs.observation_size(base_env),)
-        actor = actor_critic or mlp_actor_critic(
-            obs_shape[0], base_env.action_size, policy_hidden=config.policy_hidden, value_hidden=config.value_hidden,
-            normalize_observations=config.normalize_observations, activation=config.activation,
-        )
+        actor = actor_critic or continuous_actor_critic(config, obs_shape[0], base_env.action_size)
         eval_env = evaluation.evaluation_env(base_env, config.eval_envs) if config.eval_envs else None
         collect = collect or rollout_lib.collect
     shaping = config.shaping
     features = graph_features(shaping, actor, obs_shape) if shaping is not None else None
+    episodic = shaping is not None and shaping.graph_mode == "episode"
     shaped_critic = shaping is not None and shaping.shaped_critic
     operators = tuple(operators) if operators is not None else arms_lib.operators([config])
     if shaping is not None and (not operators or set(operators) - {"dcn", "gcn"}):
@@ -380,15 +390,39 @@ def make_trainer(
     def values(params, normalizer, obs):
         return actor.values(params, normalizer, obs, shaped_critic)
 
+    observation_clip = None if math.isinf(config.observation_clip) else config.observation_clip
+
     def normalized(normalizer, obs):
-        return running_statistics.normalize(obs, normalizer) if config.normalize_observations else obs
+        if not config.normalize_observations:
+            return obs
+        return running_statistics.normalize(obs, normalizer, max_abs_value=observation_clip)
 
     # ---- initial state ------------------------------------------------------------------
     def init_shaping(k_graph, k_dcn, normalizer, params) -> ShapingState:
+        if episodic:
+            return new_episode_state(k_dcn, normalizer, params)
         if features is not None:  # the graph's own statistics of its features
-            feature_size = jax.eval_shape(features, params, jnp.zeros((1, *obs_shape), jnp.float32)).shape[-1]
+            feature_size = jax.eval_shape(features, params, normalizer, jnp.zeros((1, *obs_shape), jnp.float32)).shape[-1]
             normalizer = running_statistics.init_state(specs.Array((feature_size,), jnp.float32))
         return new_shaping_state(shaping, k_graph, k_dcn, normalizer, dcn_optimizer)
+
+    def new_episode_state(k_dcn, normalizer, params) -> ShapingState:
+        """graph_mode="episode": empty episode buffers of ``episode_length`` slots and a fresh
+        network (the graph's other fields are unused)."""
+        capacity = config.episode_length
+        feature_size = jax.eval_shape(node_features, params, normalizer, jnp.zeros((1, *obs_shape), jnp.float32)).shape[-1]
+        dcn_params = shaping.model.init(k_dcn, episode_graph.identity(capacity), jnp.zeros((capacity, feature_size)))
+        one = jnp.zeros((1,))
+        return ShapingState(
+            graph=episode_graph.empty_buffer(config.num_envs, capacity, feature_size), params=dcn_params,
+            opt_state=dcn_optimizer.init(dcn_params), pagerank_pi=one, node_phi=one, graph_statistics=normalizer,
+            phi_permutation=jnp.zeros((1,), jnp.int32),
+        )
+
+    def node_features(params, normalizer, obs):
+        """graph_mode="episode": a state's features as a node, unnormalised (the actor's hidden
+        activations, the reference's), or the observation as the policy sees it."""
+        return normalized(normalizer, obs) if features is None else features(params, normalizer, obs)
 
     def init(key, arm: arms_lib.Arm | None = None) -> TrainState:
         k_env, k_pol, k_val, k_sval, k_graph, k_dcn, key = jax.random.split(key, 7)
@@ -410,6 +444,7 @@ def make_trainer(
             env_steps=jnp.zeros((), jnp.int32),
             episode_returns=RunningReturns(true=zeros, delayed=zeros),
             last_true_return=jnp.full((), jnp.nan),  # NaN until the first episode ends
+            recent_returns=rollout_lib.no_recent_returns(),
             last_delayed_return=jnp.full((), jnp.nan),
             skipped_updates=jnp.zeros((), jnp.int32),
             halted=jnp.zeros((), jnp.bool_),
@@ -452,7 +487,7 @@ def make_trainer(
         if features is None:
             statistics = graph_statistics(shaping, state, normalizer, iteration)
             return statistics, normalized(statistics, traj.obs), normalized(statistics, traj.next_obs)
-        x, x_next = features(params, traj.obs), features(params, traj.next_obs)
+        x, x_next = features(params, normalizer, traj.obs), features(params, normalizer, traj.next_obs)
         # A feature constant until the statistics freeze (a score digit) must not be divided
         # by a vanishing std when it changes later: its std is floored, its value clipped.
         updated = running_statistics.update(state.graph_statistics, x, std_min_value=FEATURE_STD_MIN)
@@ -508,9 +543,8 @@ def make_trainer(
                 shaping, state, shaping_lib.node_potentials(state.params, graph, shaping, operator=(operator, pr))
             )
             nodes, next_nodes = graph_lib.assign_nodes(graph, s), graph_lib.assign_nodes(graph, s_next)
-            F = shaping.scale * shaping_lib.shaping_reward(
-                node_phi[nodes], node_phi[next_nodes], config.gamma, traj.terminated > 0
-            )
+            phi, phi_next = node_phi[nodes], node_phi[next_nodes]
+            F = shaping.scale * shaping_lib.shaping_reward(phi, phi_next, config.gamma, traj.terminated > 0)
         state = state.replace(pagerank_pi=warm_start, node_phi=node_phi)
         # φ_GCN's "PageRank" is the degree distribution, with residual 0.
         converged = pr.residual <= shaping.pagerank.tol if shaping.pagerank.solver == "power" else True
@@ -522,24 +556,94 @@ def make_trainer(
         }
         # A plain-PPO run of a shared program ignores the shaping: its health is not the run's.
         ok = {name: flag | ~arm.shaped for name, flag in ok.items()}
-        return Shaped(state=state, F=F, stats=shaping_statistics(shaping, graph, node_phi, nodes, parts, pr), ok=ok)
+        return Shaped(state=state, F=F, potentials=(phi, phi_next),
+                      stats=shaping_statistics(shaping, graph, node_phi, nodes, parts, pr), ok=ok)
+
+    def shape_episodes(state: ShapingState, arm: arms_lib.Arm, params, normalizer, traj: Rollout, reward) -> Shaped:
+        """graph_mode="episode" (the φ_GCN reference's recipe, :mod:`dcnjax.episode_graph`): one
+        step of the network on each episode's chain as it ends (φ_DCN: eq. 11's operator on the
+        directed chain; φ_GCN: D̃⁻¹(A + I) on the undirected one), then Φ of the batch's states
+        through the identity adjacency with the newest network, and F = γΦ(s') − Φ(s)."""
+        mu = shaping.pagerank.mu
+
+        def chain(length, n):
+            ops = {op: episode_graph.chain_operator(op, length, n, mu) for op in operators}
+            if len(ops) == 1:
+                return ops[operators[0]]
+            return jax.tree.map(lambda d, g: jnp.where(arm.dcn, d, g), ops["dcn"], ops["gcn"])
+
+        with jax.named_scope("graph_sums"):
+            x, x_next = node_features(params, normalizer, traj.obs), node_features(params, normalizer, traj.next_obs)
+        with jax.named_scope("dcn_fit"):
+            dcn_params, opt_state, buffer, fits = episode_graph.fit_episodes(
+                state.params, state.opt_state, dcn_optimizer, shaping.model.apply, state.graph, x, reward, traj.done,
+                chain, shaping.eta, shaping.payout_threshold,
+            )
+        with jax.named_scope("potentials"):
+            def potential_of(h):
+                flat = h.reshape((-1, h.shape[-1]))
+                logits = shaping.model.apply(dcn_params, episode_graph.identity(flat.shape[0]), flat)
+                return jax.nn.softmax(logits, axis=-1)[:, 1].reshape(h.shape[:-1])
+
+            own_phi, own_next = potential_of(x), potential_of(x_next)
+            if shaping.potential_control == "constant":
+                level = jnp.mean(own_phi)
+                phi, phi_next = jnp.full_like(own_phi, level), jnp.full_like(own_next, level)
+            else:
+                phi, phi_next = own_phi, own_next
+            F = shaping.scale * shaping_lib.shaping_reward(phi, phi_next, config.gamma, traj.terminated > 0)
+        state = state.replace(graph=buffer, params=dcn_params, opt_state=opt_state)
+        ok = {
+            "DCN loss": health.all_finite(fits.loss),
+            "DCN parameters": health.all_finite(state.params, state.opt_state),
+            "potentials": health.all_finite(phi, F),
+        }
+        ok = {name: flag | ~arm.shaped for name, flag in ok.items()}
+        count = jnp.maximum(fits.count, 1)
+        zero = jnp.zeros(())
+        stats = {
+            "dcn_loss": fits.loss.total, "dcn_supervised": fits.supervised_sum / count,
+            "dcn_propagation": fits.loss.propagation, "pagerank_iterations": zero, "pagerank_residual": zero,
+            "potential_mean": jnp.mean(own_phi), "potential_std": jnp.std(own_phi),
+            "visited_node_fraction": zero, "labelled_node_fraction": fits.labelled / jnp.maximum(fits.nodes, 1.0),
+            "label_entropy": zero,  # hard 0/1 labels: the cross-entropy's floor is 0
+            "class1_share": fits.class1 / jnp.maximum(fits.labelled, 1.0),
+            "episode_fits": fits.count.astype(jnp.float32),
+            "potential_return_spearman": zero,  # set from A_comb in the advantages stage
+        }
+        return Shaped(state=state, F=F, potentials=(phi, phi_next), stats=stats, ok=ok)
 
     # ---- 6. advantages ------------------------------------------------------------------
     def gae_of(reward, v, v_next, traj: Rollout, lam):
         return gae(reward, v, v_next, traj.terminated, traj.done, config.gamma, lam)
 
-    def mixed_advantages(advantages, traj: Rollout, reward, F, v_shaped, v_shaped_next, arm: arms_lib.Arm):
-        """A_Φ = GAE(r + F), the δ-mix with the environment's A, and the diagnostics of F's
-        effect on them."""
-        shaped_adv, shaped_targets = gae_of(reward + F, v_shaped, v_shaped_next, traj, config.gae_lambda)
-        advantage = mix_advantages(advantages, shaped_adv, arm.delta, arm.shaped_weight)
-        stats = {
-            "shaping_to_reward_std": diagnostics.std_ratio(F, reward),
-            "shaping_advantage_share": diagnostics.shaping_advantage_share(
+    def mixed_advantages(advantages, traj: Rollout, reward, F, potentials, v_next, v_shaped, v_shaped_next,
+                         arm: arms_lib.Arm):
+        """A_Φ (GAE(r + F), or the reference's A_comb), the δ-mix with the environment's A, and
+        the diagnostics of F's effect on them."""
+        stats = {}
+        if shaping.shaped_advantage == "monte_carlo":
+            def a_comb(phi, phi_next):
+                return monte_carlo_advantage(reward, phi, phi_next, v_next, traj.terminated, traj.done, config.gamma)
+
+            phi, phi_next = potentials
+            shaped_adv = a_comb(shaping.scale * phi, shaping.scale * phi_next)
+            unshaped = a_comb(jnp.zeros_like(phi), jnp.zeros_like(phi_next))  # the discounted return to the cut
+            shaped_targets = shaped_adv + v_shaped
+            share = diagnostics.std_ratio(shaped_adv - unshaped, shaped_adv)
+            if episodic:
+                stats["potential_return_spearman"] = diagnostics.spearman(phi.ravel(), unshaped.ravel(), jnp.ones(phi.size, bool))
+        else:
+            shaped_adv, shaped_targets = gae_of(reward + F, v_shaped, v_shaped_next, traj, config.gae_lambda)
+            share = diagnostics.shaping_advantage_share(
                 F, traj.terminated, traj.done, shaped_adv, config.gamma, config.gae_lambda
-            ),
+            )
+        advantage = mix_advantages(advantages, shaped_adv, arm.delta, arm.shaped_weight)
+        stats.update({
+            "shaping_to_reward_std": diagnostics.std_ratio(F, reward),
+            "shaping_advantage_share": share,
             "advantage_correlation": diagnostics.pearson(advantages, shaped_adv),
-        }
+        })
         return advantage, shaped_targets, stats
 
     # ---- the update of one batch (stages 2–7) ----------------------------------------------
@@ -560,17 +664,20 @@ def make_trainer(
             with jax.named_scope("advantages"):
                 advantage = standardize(advantages)
         else:
-            returns_to_go = targets if shaping.label_lambda == config.gae_lambda else gae_of(
-                reward, v, v_next, traj, shaping.label_lambda
-            )[1]
-            shaped = shape_batch(ts.shaping, ts.arm, ts.params, traj, reward, returns_to_go, normalizer, index)
+            if episodic:
+                shaped = shape_episodes(ts.shaping, ts.arm, ts.params, normalizer, traj, reward)
+            else:
+                returns_to_go = targets if shaping.label_lambda == config.gae_lambda else gae_of(
+                    reward, v, v_next, traj, shaping.label_lambda
+                )[1]
+                shaped = shape_batch(ts.shaping, ts.arm, ts.params, traj, reward, returns_to_go, normalizer, index)
             ok.update(shaped.ok)
             # A bad shaping update is discarded whole (graph, DCN, ξ, Φ) and shapes nothing.
-            ts, F = accept_shaping(ts, shaped, ok)
+            ts, F, potentials = accept_shaping(ts, shaped, ok)
             shaping_stats = {**shaped.stats, "shaping_mean": jnp.mean(F), "shaping_std": jnp.std(F)}
             with jax.named_scope("advantages"):
                 advantage, shaped_targets, advantage_stats = mixed_advantages(
-                    advantages, traj, reward, F, v_shaped, v_shaped_next, ts.arm
+                    advantages, traj, reward, F, potentials, v_next, v_shaped, v_shaped_next, ts.arm
                 )
             shaping_stats.update(advantage_stats)
             # A plain-PPO run of a shared program reports no shaping, as a plain-PPO program.
@@ -598,7 +705,8 @@ def make_trainer(
 
     def accept_shaping(ts: TrainState, shaped: Shaped, ok):
         keep = health.all_ok(ok, ("observation", "reward", *shaped.ok))
-        return ts.replace(shaping=health.select(keep, shaped.state, ts.shaping)), jnp.where(keep, shaped.F, 0.0)
+        potentials = tuple(jnp.where(keep, phi, 0.0) for phi in shaped.potentials)
+        return ts.replace(shaping=health.select(keep, shaped.state, ts.shaping)), jnp.where(keep, shaped.F, 0.0), potentials
 
     def accept_ppo(ts: TrainState, params, opt_state, ppo_info, ok):
         ok = {**ok, "PPO loss": health.all_finite(ppo_info), "PPO gradients": health.all_finite(params, opt_state)}
@@ -653,7 +761,11 @@ def make_trainer(
         key, k_roll, k_ppo = iteration_keys(ts.key)
         ts = ts.replace(key=key)
         with jax.named_scope("rollout"):
+            running = ts.episode_returns.true
             ts, traj, finished = rollout(ts, k_roll)
+            ts = ts.replace(recent_returns=rollout_lib.record_returns(ts.recent_returns, running, traj.true_reward, traj.done))
+            if config.time_limit_as_termination:  # the reference's masks: no bootstrap across any end
+                traj = traj.replace(terminated=traj.done)
             if config.delay != 1:  # an undelayed run of a delayed program learns from the per-step reward
                 traj = traj.replace(reward=jnp.where(ts.arm.undelayed, traj.true_reward, traj.reward))
         with jax.named_scope("reward_normalizer"):
@@ -674,6 +786,7 @@ def make_trainer(
             delayed_return=ts.last_delayed_return,
             episodes=finished.count,
             true_return_sum=finished.true_sum,
+            recent_return=ts.recent_returns.mean(),
             reward_mean=jnp.mean(traj.reward),
             return_std=return_std,
             nonfinite=code.astype(jnp.float32),

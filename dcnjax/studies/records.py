@@ -64,7 +64,7 @@ def read_records(path: Path) -> list[dict]:
 
 #: A study record's result fields (older records lack the evaluation ones).
 RESULTS: tuple[str, ...] = (
-    "final_return", "final_train_return", "eval_returns", "eval_returns_std", "eval_env_steps",
+    "final_return", "final_train_return", "last100_return", "eval_returns", "eval_returns_std", "eval_env_steps",
     "true_returns", "delayed_returns", "env_steps",
 )
 #: Per-iteration metrics that measure the machine, not the run.

@@ -17,6 +17,8 @@ from pathlib import Path
 
 from typing import Literal
 
+import numpy as np
+
 from dcnjax.envs.native_mujoco import is_native
 from dcnjax.studies import figures, published as published_lib, tables
 from dcnjax.studies.records import write_atomic
@@ -128,6 +130,9 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
     diagnostics = tables.diagnostics_table(everything) if shaped else ""
     text += (f"\n## Training episodes\n\n{tables.TRAINING_RETURN_NOTE}\n\n"
              + tables.results_table(everything, "final_train_return")
+             + (f"\n{tables.LAST100_NOTE}\n\n" + tables.results_table(everything, "last100_return")
+                + "\n" + tables.per_seed_table(everything, "last100_return")
+                if any(np.isfinite(tables.score(r, "last100_return")) for r in everything) else "")
              + (f"\n## Shaping diagnostics\n\n{tables.DIAGNOSTICS_NOTE}\n\n" + diagnostics if shaped else "")
              + (f"\n{footer.strip()}\n" if footer else ""))
     out = Path(out)

@@ -118,17 +118,22 @@ def grouped(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
 #: return (the last evaluation), the area under its evaluation curve (the mean of its
 #: evaluations), the training episodes' return.
 SCORE_LABELS: dict[str, str] = {"final_return": "final return", "eval_auc": "area under the curve",
-                                "final_train_return": "training episodes"}
+                                "final_train_return": "training episodes",
+                                "last100_return": "last 100 training episodes"}
 SCORES: tuple[str, ...] = tuple(SCORE_LABELS)
 
 
 def score(record: dict, field: str = "final_return") -> float:
-    """A run's score by name (:data:`SCORES`): a field of its record, or ``eval_auc``, the mean of
-    its evaluations' returns (the area under its evaluation curve divided by the number of
+    """A run's score by name (:data:`SCORES`): a field of its record (``last100_return``: the mean
+    undelayed return of its last 100 training episodes, the φ_GCN reference's score, NaN for
+    records from before it was kept), or ``eval_auc``, the mean of its evaluations' returns (the area under its evaluation curve divided by the number of
     evaluations, which the schedule spaces evenly but for the last; NaN without evaluations)."""
     if field == "eval_auc":
         returns = record.get("eval_returns") or []
         return float(np.mean(returns)) if returns else float("nan")
+    if field == "last100_return" and field not in record:  # a record older than the score
+        recent = record.get("metrics", {}).get("recent_return")
+        return float(recent[-1]) if recent else float("nan")
     if field not in SCORES:
         raise ValueError(f"unknown score {field!r}; valid: {', '.join(SCORES)}")
     return float(record[field])
@@ -181,6 +186,11 @@ TRAINING_RETURN_NOTE = (
     "The mean true return of the training episodes that ended in the last 10% of iterations, played by "
     "the stochastic policy while it was being updated (an episode spans episode_length / unroll_length "
     "updates, and envs that never terminate end their episodes together): not the final policy's return."
+)
+
+LAST100_NOTE = (
+    "The φ_GCN reference's score: the mean undelayed return of each run's last 100 training episodes "
+    "(its `deque(maxlen=100)`, stochastic policy), at the end of the run, and per seed:"
 )
 
 DIAGNOSTICS_NOTE = (

@@ -105,3 +105,64 @@ def test_segments_bootstrap_at_their_ends_like_separate_unrolls():
     whole = gae_loop(rewards, values, next_values, terminated, done, GAMMA, LAM)
     assert not np.allclose(adv[:, 0], whole[:6, 0], atol=1e-3)
     assert as_segments(rewards, 1) is rewards
+
+
+# ---- the reference recipe's A_comb ---------------------------------------------------------------
+from dcnjax.rl.advantages import monte_carlo_advantage  # noqa: E402
+
+
+def discounted_return_minus_phi(rewards, phi, next_values, terminated, done, gamma):
+    """A_comb written out: for each step, the discounted sum of rewards to the segment's cut,
+    plus γ^n V(s') there unless it is a termination, minus Φ(s_t) (every Φ after the first cancels)."""
+    T, E = rewards.shape
+    out = np.zeros((T, E))
+    for e in range(E):
+        for t in range(T):
+            total, k = 0.0, t
+            while True:
+                total += gamma ** (k - t) * rewards[k, e]
+                if terminated[k, e]:
+                    break
+                if done[k, e] or k == T - 1:
+                    total += gamma ** (k - t + 1) * next_values[k, e]
+                    break
+                k += 1
+            out[t, e] = total - phi[t, e]
+    return out
+
+
+def test_monte_carlo_advantage_telescopes_to_the_return_minus_phi():
+    rng = np.random.default_rng(4)
+    T, E = 9, 3
+    r, phi, phi_next, v_next = (rng.normal(size=(T, E)) for _ in range(4))
+    terminated = np.zeros((T, E), bool)
+    truncated = np.zeros((T, E), bool)
+    terminated[3, 0] = terminated[8, 1] = True
+    truncated[5, 2] = True
+    done = terminated | truncated
+    # inside a segment Φ(s') is the next row's Φ(s): the telescoping needs it
+    phi_next[:-1] = np.where(done[:-1], phi_next[:-1], phi[1:])
+    got = monte_carlo_advantage(r, phi, phi_next, v_next, terminated, done, GAMMA)
+    np.testing.assert_allclose(got, discounted_return_minus_phi(r, phi, v_next, terminated, done, GAMMA), atol=1e-5)
+    # negative control: bootstrapped from Φ instead of V at the cuts, it is another sum
+    wrong = discounted_return_minus_phi(r, phi, phi_next, terminated, done, GAMMA)
+    assert not np.allclose(np.asarray(got), wrong, atol=1e-3)
+
+
+def test_a_constant_phi_leaves_the_normalised_monte_carlo_return():
+    rng = np.random.default_rng(5)
+    T, E = 12, 4
+    r, v_next = rng.normal(size=(T, E)), rng.normal(size=(T, E))
+    terminated = rng.random((T, E)) < 0.1
+    done = terminated | (rng.random((T, E)) < 0.05)
+    zero = np.zeros((T, E))
+    mc = monte_carlo_advantage(r, zero, zero, v_next, terminated, done, GAMMA)
+    for c in (0.3, 0.9):
+        const = np.full((T, E), c)
+        shifted = monte_carlo_advantage(r, const, const, v_next, terminated, done, GAMMA)
+        np.testing.assert_allclose(shifted, np.asarray(mc) - c, atol=1e-5)
+        np.testing.assert_allclose(standardize(shifted), standardize(mc), atol=1e-4)
+    # a varying Φ is no shift (negative control)
+    varied = rng.random((T, E))
+    assert not np.allclose(standardize(monte_carlo_advantage(r, varied, varied, v_next, terminated, done, GAMMA)),
+                           standardize(mc), atol=1e-2)

@@ -242,3 +242,43 @@ def test_cnn_actor_critic_matches_a_numpy_forward_pass_and_shares_its_trunk(conv
     grads = jax.grad(lambda p: actor.values(p, None, jnp.asarray(frames), False)[0].sum())(params)
     size = lambda tree: sum(float(jnp.abs(g).sum()) for g in jax.tree.leaves(tree))
     assert size(grads["policy"]["trunk"]) > 0 and size(grads["policy"]["actor"]) == 0
+
+
+# ---- the PPO references' Gaussian actor-critic ----------------------------------------------------
+from dcnjax.rl.policy import gaussian_actor_critic, normc  # noqa: E402
+
+
+def test_gaussian_policy_log_prob_entropy_and_state_independent_std():
+    actor = gaussian_actor_critic(OBS, ACT, policy_hidden=(8, 8), value_hidden=(6,), observation_clip=5.0)
+    params = actor.init(*jax.random.split(jax.random.key(0), 3))
+    log_std = np.array([0.3, -0.7], np.float32)
+    params["policy"]["params"]["log_std"] = jnp.asarray(log_std)
+    normalizer = running_statistics.init_state(specs.Array((OBS,), jnp.float32))
+    obs = jnp.asarray(np.random.default_rng(0).normal(size=(BATCH, OBS)) * 20, jnp.float32)
+    act = actor.act(params, normalizer, obs, jax.random.key(1))
+    mean = actor.deterministic(params, normalizer, obs)  # the mean (clipped)
+    raw = np.asarray(act.raw_action, np.float64)
+    # the mean is the first output of the policy MLP on the clipped observation
+    h = np.clip(np.asarray(obs), -5, 5)
+    p = params["policy"]["params"]
+    for layer in ("Dense_0", "Dense_1"):
+        h = np.tanh(h @ np.asarray(p["body"][layer]["kernel"]) + np.asarray(p["body"][layer]["bias"]))
+    mu = h @ np.asarray(p["mean"]["kernel"]) + np.asarray(p["mean"]["bias"])
+    np.testing.assert_allclose(mean, np.clip(mu, -1, 1), atol=1e-5)
+    expected = stats.norm.logpdf(raw, mu, np.exp(log_std)).sum(axis=1)
+    np.testing.assert_allclose(act.log_prob, expected, rtol=1e-4)
+    log_prob, entropy = actor.evaluate(params, normalizer, obs, act.raw_action, jax.random.key(2))
+    np.testing.assert_allclose(log_prob, expected, rtol=1e-4)
+    np.testing.assert_allclose(entropy, np.full(BATCH, stats.norm.entropy(0, np.exp(log_std)).sum()), rtol=1e-5)
+    np.testing.assert_array_equal(act.action, np.clip(act.raw_action, -1, 1))
+    # the hidden activations are the policy's features (the reference recipe's node features)
+    np.testing.assert_allclose(actor.features(params, normalizer, obs), h, atol=1e-5)
+    # the observation clip acts: without it the features differ for these large observations
+    unclipped = gaussian_actor_critic(OBS, ACT, policy_hidden=(8, 8), value_hidden=(6,))
+    assert not np.allclose(unclipped.features(params, normalizer, obs), h, atol=1e-3)
+
+
+def test_normc_gives_unit_columns():
+    w = normc(1.0)(jax.random.key(0), (7, 5))
+    np.testing.assert_allclose(np.linalg.norm(w, axis=0), np.ones(5), rtol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(normc(0.01)(jax.random.key(1), (7, 5)), axis=0), 0.01, rtol=1e-5)

@@ -182,3 +182,28 @@ def test_termination_is_not_truncation():
     assert float(finished.true_sum) == float(finished.delayed_sum) == 2 * 6 + 2 * 15
     np.testing.assert_array_equal(running.true, [0, 1, 1])
     np.testing.assert_array_equal(running.delayed, [0, 0, 0])  # a payout every 2 steps
+
+
+def test_recent_returns_are_the_last_hundred_episodes_as_a_deque_keeps_them():
+    import collections
+
+    from dcnjax.rl.rollout import no_recent_returns, record_returns
+
+    rng = np.random.default_rng(0)
+    recent, running = no_recent_returns(), jnp.zeros(3)
+    deque, totals = collections.deque(maxlen=100), np.zeros(3)
+    assert np.isnan(recent.mean())
+    for batch in range(6):  # one batch of many short episodes: more than 100 in one go
+        T = 64
+        reward = rng.normal(size=(T, 3)).astype(np.float32)
+        done = rng.random((T, 3)) < (0.9 if batch == 2 else 0.1)
+        for t in range(T):
+            for e in range(3):
+                totals[e] += reward[t, e]
+                if done[t, e]:
+                    deque.append(totals[e])
+                    totals[e] = 0.0
+        recent = record_returns(recent, running, jnp.asarray(reward), jnp.asarray(done))
+        running = jnp.asarray(totals, jnp.float32)
+        np.testing.assert_allclose(recent.mean(), np.mean(deque), rtol=1e-4)
+    assert int(recent.count) > 100

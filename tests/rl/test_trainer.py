@@ -141,7 +141,7 @@ def test_graph_and_operator_options_run_end_to_end(fast_config, shaping):
     cfg = replace(fast_config, shaping=shaping)
     state, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
     for name in trainer.METRIC_NAMES:
-        if name in ("true_return", "delayed_return"):  # NaN until an episode ends
+        if name in ("true_return", "delayed_return", "recent_return"):  # NaN until an episode ends
             continue
         if name.startswith("eval_"):  # NaN between evaluations (tests/rl/test_evaluation.py)
             assert np.all(np.isfinite(m[name][-1])), name
