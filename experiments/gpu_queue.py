@@ -132,8 +132,9 @@ def parity_steps() -> list[Step]:
 STEPS: tuple[Step, ...] = (
     Step("throughput_paper_hopper", "the GPU cost of the `paper` preset: a study's 4 runs × 10 seeds in one shared "
          "program against four programs", "benchmark",
-         ("benchmarks/train_throughput.py", "--preset", "paper", "--env", "hopper", "--seeds", "10", "--shared"),
-         str(RESULTS_MD), 420),
+         ("benchmarks/train_throughput.py", "--preset", "paper", "--env", "hopper", "--seeds", "10", "--shared",
+          "--iterations", "5", "--repeats", "2"),
+         str(RESULTS_MD), 540),  # 10 iterations × 3 repeats did not finish in 500 s on an H200 (2026-12-21)
     *table3_steps(),
     *parity_steps(),
     Step("throughput_atari_ms_pacman", "the Atari loop on the GPU, in the program and around it (ms_pacman, 3 seeds)",
