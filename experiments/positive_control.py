@@ -1,6 +1,7 @@
 """The positive control, recorded: φ_DCN against PPO and a shuffled Φ on the delayed-reward corridor.
 
     python experiments/positive_control.py                # 8 development seeds, the control preset
+    python experiments/positive_control.py --recipe reference   # the φ_GCN reference's shaping
 
 Trains each arm of :data:`ARMS` (the ``control`` preset: :class:`dcnjax.envs.mujoco.Corridor`, reward
 delayed 20 steps, one critic, δ = 0.5, 64 centroid nodes) for the same seeds, in one vmapped
@@ -17,12 +18,14 @@ from __future__ import annotations
 import dataclasses
 import datetime
 from pathlib import Path
+from typing import Literal
 
 import jax
 import numpy as np
 import tyro
 
 from dcnjax.rl import config as config_lib, trainer
+from dcnjax.shaping import reference_recipe
 from dcnjax.studies import cli, provenance, records as records_lib
 
 #: arm -> its changes from the ``control`` preset (as :func:`dcnjax.rl.config.replace` takes them).
@@ -36,6 +39,27 @@ ARMS: dict[str, dict] = {
     ),
 }
 
+#: The same question in the φ_GCN reference's recipe (``--recipe reference``): its shaping
+#: (:func:`dcnjax.shaping.reference_recipe`, α = 0.6) on the ``control`` preset's PPO with the
+#: reference's Gaussian policy (its hidden activations are the graph's node features), against
+#: the same PPO and the recipe's control, a constant Φ (the Monte-Carlo mix).
+REFERENCE_ARMS: dict[str, dict] = {
+    "PPO": dict(method="none"),
+    "φ_DCN-ref": dict(method="dcn"),
+    "φ_GCN-ref": dict(method="gcn"),
+    "Monte-Carlo mix (constant Φ)": dict(method="dcn", shaping=dict(potential_control="constant")),
+}
+RECIPES: dict[str, dict[str, dict]] = {"ours": ARMS, "reference": REFERENCE_ARMS}
+
+
+def base_config(recipe: str) -> config_lib.TrainConfig:
+    """The ``control`` preset, or with ``recipe="reference"`` its PPO with the Gaussian policy
+    and the reference's shaping."""
+    base = config_lib.preset("control")
+    if recipe == "reference":
+        base = config_lib.replace(base, policy_distribution="gaussian", shaping=reference_recipe())
+    return base
+
 
 @dataclasses.dataclass(frozen=True)
 class Args:
@@ -43,6 +67,8 @@ class Args:
 
     seeds: int = 8
     """Development seeds (0, 1, ...), paired across arms."""
+    recipe: Literal["ours", "reference"] = "ours"
+    """The shaping recipe: ours (the control preset), or the φ_GCN reference's (REFERENCE_ARMS)."""
     out: Path | None = None
     """Output folder (default: runs/positive_control-<time>)."""
 
@@ -54,9 +80,10 @@ def main(args: Args) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     info, command = provenance.environment_info(), provenance.command_line()
     seeds = list(range(args.seeds))
-    base = config_lib.preset("control")
+    base = base_config(args.recipe)
+    arms = RECIPES[args.recipe]
     areas, records = {}, []
-    for arm, changes in ARMS.items():
+    for arm, changes in arms.items():
         cfg = config_lib.replace(base, **changes)
         _, metrics = jax.jit(jax.vmap(trainer.make_train(cfg)))(trainer.seed_keys(seeds))
         metrics = {k: np.asarray(v) for k, v in metrics.items()}
@@ -70,13 +97,13 @@ def main(args: Args) -> Path:
     records_lib.append_records(out / "results.jsonl", records)
     lines = ["| arm | mean true return over the run | gain over PPO (paired) | seeds better than PPO | Spearman(Φ, return), 2nd half |",
              "|---|---|---|---|---|"]
-    for arm in ARMS:
+    for arm in arms:
         gain = areas[arm] - areas["PPO"]
         rho = np.array([r["spearman_second_half"] for r in records if r["arm"] == arm])
         lines.append(f"| {arm} | {areas[arm].mean():.1f} | {gain.mean():+.1f} ± {gain.std(ddof=1) / np.sqrt(len(seeds)) if len(seeds) > 1 else 0:.1f} "
                      f"| {int((gain > 0).sum())} of {len(seeds)} | {'–' if arm == 'PPO' else f'{np.nanmean(rho):.2f}'} |")
     text = (f"# Positive control: the delayed-reward corridor\n\nCommand: `{command}`  \nSeeds {seeds} (development "
-            f"seeds); {base.total_steps:,} steps a run; `control` preset; device {info['device']}; jax "
+            f"seeds); {base.total_steps:,} steps a run; `control` preset, {args.recipe} recipe; device {info['device']}; jax "
             f"{info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \nGain: mean ± standard error "
             f"over seeds of the arm's area minus PPO's with the same seed.\n\n" + "\n".join(lines) + "\n")
     records_lib.write_atomic(out / "table.md", text)
