@@ -36,6 +36,7 @@ H200 after an H100) says so in its records' device only for its last slice.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import shlex
@@ -134,7 +135,7 @@ STEPS: tuple[Step, ...] = (
          "program against four programs", "benchmark",
          ("benchmarks/train_throughput.py", "--preset", "paper", "--env", "hopper", "--seeds", "10", "--shared",
           "--iterations", "5", "--repeats", "2"),
-         str(RESULTS_MD), 540),  # 10 iterations × 3 repeats did not finish in 500 s on an H200 (2026-12-21)
+         str(RESULTS_MD), 420),  # 10 iterations × 3 repeats did not finish in 500 s on an H200; this took 360 s (2026-12-21)
     *table3_steps(),
     *parity_steps(),
     Step("throughput_atari_ms_pacman", "the Atari loop on the GPU, in the program and around it (ms_pacman, 3 seeds)",
@@ -149,10 +150,28 @@ STEPS: tuple[Step, ...] = (
 
 # ---- state: what is committed ---------------------------------------------------------------
 
+#: ``--next`` runs on a copy of the tree sent to a GPU machine, whose ``.git``, if any, may be a
+#: stale one left there by an earlier copy (the device keeps ignored paths between calls): it
+#: reads what is done from the files as they are, which are what was committed here.
+READ_TREE = False
+
+
+@contextlib.contextmanager
+def reading_tree():
+    """Within: :func:`committed` reads the files as they are (:data:`READ_TREE`)."""
+    global READ_TREE
+    READ_TREE = True
+    try:
+        yield
+    finally:
+        READ_TREE = False
+
+
 def committed(repo: Path, path: Path | str) -> bytes | None:
     """The committed content of ``path`` (relative to ``repo``) at HEAD, or None; where ``repo``
-    is no git checkout (a copy of one sent to a GPU machine), the file as it is there."""
-    if subprocess.run(["git", "-C", str(repo), "rev-parse", "--git-dir"], capture_output=True).returncode:
+    is no git checkout or :data:`READ_TREE` is set (a copy of one sent to a GPU machine), the
+    file as it is there."""
+    if READ_TREE or subprocess.run(["git", "-C", str(repo), "rev-parse", "--git-dir"], capture_output=True).returncode:
         file = repo / path
         return file.read_bytes() if file.is_file() else None
     got = subprocess.run(["git", "-C", str(repo), "show", f"HEAD:{Path(path).as_posix()}"], capture_output=True)
@@ -370,7 +389,8 @@ def main(args: Args, steps: Sequence[Step] = STEPS, repo: Path = ROOT) -> None:
     if args.print:
         print(print_commands(steps))
     if args.next:
-        run_next(steps, repo, args.out, args.next, args.budget_s, args.min_slice_s)
+        with reading_tree():
+            run_next(steps, repo, args.out, args.next, args.budget_s, args.min_slice_s)
     if args.collect:
         changed = collect(steps, args.collect, repo)
         if changed:

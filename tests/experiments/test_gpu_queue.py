@@ -146,3 +146,15 @@ def test_the_committed_queue_lists_and_prints_every_step():
     listed = gpu_queue.list_steps(gpu_queue.STEPS, ROOT)
     assert listed.count("\n    ") == len(gpu_queue.STEPS) and "[done]" not in listed.split("\n")[2]
     json.dumps([step.argv for step in gpu_queue.STEPS])  # plain strings all
+
+
+def test_a_copy_sent_to_a_gpu_machine_reads_its_files_not_a_stale_git(repo):
+    """On the device the tree is fresh but a .git left by an earlier copy may be stale: --next
+    reads the files as they are; here (--list, --collect) what is committed counts."""
+    (repo / "note.md").write_text("old")
+    commit_all(repo, "old")
+    (repo / "note.md").write_text("new")  # as a fresh copy over a stale .git
+    assert gpu_queue.committed(repo, "note.md") == b"old"
+    with gpu_queue.reading_tree():
+        assert gpu_queue.committed(repo, "note.md") == b"new"
+    assert gpu_queue.committed(repo, "note.md") == b"old"
