@@ -201,3 +201,20 @@ def test_fits_are_jittable_and_vmappable_with_different_episode_counts():
                                d, gcn_chain, 10.0)[3].count
 
     np.testing.assert_array_equal(jax.jit(jax.vmap(run))(done), [2, 0])
+
+
+def test_potential_through_the_identity_is_the_network_as_an_mlp():
+    """Φ(s) = exp(GCN(H, I))[:, 1] (control/storage.py:63,72-73): with I for the adjacency each
+    layer is x W + b, so Φ is softmax(relu(h W0 + b0) W1 + b1)[1], re-derived in numpy."""
+    rng = np.random.default_rng(6)
+    h = rng.normal(size=(5, F)).astype(np.float32)
+    params = MODEL.init(jax.random.key(3), eg.identity(5), jnp.zeros((5, F)))
+    logits = MODEL.apply(params, eg.identity(5), jnp.asarray(h))
+    p = jax.tree.map(np.asarray, params["params"])
+    hidden = np.maximum(h @ p["layer_0"]["kernel"] + p["layer_0_bias"], 0)
+    expected = hidden @ p["layer_1"]["kernel"] + p["layer_1_bias"]
+    np.testing.assert_allclose(logits, expected, rtol=1e-5, atol=1e-6)
+    # pygcn's initialisation: every weight and bias within ±1/√width of its layer
+    assert np.abs(p["layer_0"]["kernel"]).max() <= 1 / np.sqrt(6) and np.abs(p["layer_1_bias"]).max() <= 1 / np.sqrt(2)
+    # negative control: through the chain's operator the same network mixes neighbours
+    assert not np.allclose(MODEL.apply(params, eg.chain_gcn_operator(5, 5), jnp.asarray(h)), expected, atol=1e-3)

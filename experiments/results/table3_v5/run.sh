@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Issue 41's study, in its order, resumable: each part is one command and one folder; a part with
+# a table.md is done, one with checkpoints is resumed (--resume), any other is started.
+# Usage: bash experiments/results/table3_v5/run.sh OUT_ROOT [PART ...]   (default: every part, in order)
+set -euo pipefail
+OUT=${1:?usage: run.sh OUT_ROOT [PART ...]}
+shift
+PY=${PYTHON:-python}
+STUDY="experiments/mujoco_delayed.py --total-steps 3000000 --delay 20 --no-progress"
+REF="--preset reference"
+OURS="--preset paper --eval-envs 16"
+declare -A PARTS=(
+  # 1. Hopper-v5, reference block, 10 seeds
+  [hopper_reference_main]="$REF --envs Hopper-v5 --methods none gcn dcn --undelayed-ppo --share-programs --seeds 10 --seed-start 100"
+  [hopper_reference_constant]="$REF --envs Hopper-v5 --methods dcn --shaping.potential-control constant --seeds 10 --seed-start 100"
+  [hopper_reference_lambda1]="$REF --envs Hopper-v5 --methods none --gae-lambda 1.0 --seeds 10 --seed-start 100"
+  # 2. Walker2d-v5, reference block, 5 seeds
+  [walker2d_reference_main]="$REF --envs Walker2d-v5 --methods none gcn dcn --undelayed-ppo --share-programs --seeds 5 --seed-start 100"
+  [walker2d_reference_constant]="$REF --envs Walker2d-v5 --methods dcn --shaping.potential-control constant --seeds 5 --seed-start 100"
+  [walker2d_reference_lambda1]="$REF --envs Walker2d-v5 --methods none --gae-lambda 1.0 --seeds 5 --seed-start 100"
+  # 3. HalfCheetah-v5, reference block, 5 seeds
+  [halfcheetah_reference_main]="$REF --envs HalfCheetah-v5 --methods none gcn dcn --undelayed-ppo --share-programs --seeds 5 --seed-start 100"
+  [halfcheetah_reference_constant]="$REF --envs HalfCheetah-v5 --methods dcn --shaping.potential-control constant --seeds 5 --seed-start 100"
+  [halfcheetah_reference_lambda1]="$REF --envs HalfCheetah-v5 --methods none --gae-lambda 1.0 --seeds 5 --seed-start 100"
+  # 4. Hopper-v5, our block, 5 seeds
+  [hopper_ours_main]="$OURS --envs Hopper-v5 --methods none dcn --share-programs --seeds 5 --seed-start 100"
+  [hopper_ours_constant]="$OURS --envs Hopper-v5 --methods dcn --shaping.potential-control constant --seeds 5 --seed-start 100"
+)
+ORDER=(hopper_reference_main hopper_reference_constant hopper_reference_lambda1
+       walker2d_reference_main walker2d_reference_constant walker2d_reference_lambda1
+       halfcheetah_reference_main halfcheetah_reference_constant halfcheetah_reference_lambda1
+       hopper_ours_main hopper_ours_constant)
+[ $# -gt 0 ] && ORDER=("$@")
+for part in "${ORDER[@]}"; do
+  dir="$OUT/$part"
+  if [ -f "$dir/table.md" ]; then echo "$part: done"; continue; fi
+  resume=""; [ -d "$dir/checkpoints" ] && resume="--resume"
+  echo "$part: $(date -u +%H:%M) ${resume:-start}"
+  $PY $STUDY ${PARTS[$part]} --out "$dir" $resume > "$OUT/$part.log" 2>&1
+done
