@@ -5,7 +5,8 @@ The method of Sang et al. (Front. Phys. 2023), φ_DCN, and its undirected baseli
 for the map from equations to functions.
 
 The method is this package's own modules (``graph``, ``pagerank``, ``operators``, ``model``,
-``losses``, ``shaping``, with ``validation``); on top of it, each importing only those below:
+``losses``, ``shaping``, with ``validation``; and ``episode_graph``, the φ_GCN reference's
+per-episode graph, for its recipe); on top of it, each importing only those below:
 :mod:`dcnjax.envs` (the environments), :mod:`dcnjax.rl` (PPO with the shaping),
 :mod:`dcnjax.studies` (the experiments' studies, records and reports) and
 :mod:`dcnjax.gymnasium` (the shaping as Gymnasium wrappers). ``tests/test_layout.py`` checks
@@ -54,6 +55,7 @@ from dcnjax.shaping import (
     node_logits,
     node_potentials,
     potential,
+    reference_recipe,
     shape,
     shaping_reward,
 )
@@ -91,6 +93,7 @@ __all__ = [
     "propagation_loss",
     "propagation_weights",
     "random_walk",
+    "reference_recipe",
     "random_walk_with_self_loops",
     "shape",
     "shaping_reward",

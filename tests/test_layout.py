@@ -30,7 +30,7 @@ PACKAGE = ROOT / "dcnjax"
 #: The parts, bottom to top: a module may import those at its own level or below.
 LEVELS = {"method": 0, "envs": 1, "rl": 2, "studies": 3, "gymnasium": 4}
 #: The method's modules, at the top of the package (with its ``__init__``, the public API).
-METHOD = {"graph", "pagerank", "operators", "model", "losses", "shaping", "validation"}
+METHOD = {"graph", "episode_graph", "pagerank", "operators", "model", "losses", "shaping", "validation"}
 #: Imports allowed against the direction: the package's first import (see the module docstring).
 EXEMPT = {("dcnjax", "dcnjax.envs"), ("dcnjax", "dcnjax.envs.brax_compat")}
 

@@ -27,7 +27,11 @@ these stages, in Algorithm 1's order (docs/method.md §11):
 With ``unrolls_per_batch`` > 1 the rollout collects that many consecutive unrolls per env,
 and stages 2–7 see them side by side as separate GAE segments (Brax's PPO batch).
 
-Plain PPO (``config.shaping is None``) skips stages 2–5 and the mix. Runs of several methods
+Plain PPO (``config.shaping is None``) skips stages 2–5 and the mix. The φ_GCN reference's
+recipe (``ShapingConfig.graph_mode="episode"``, :func:`dcnjax.shaping.reference_recipe`)
+replaces stages 2–5 by :mod:`dcnjax.episode_graph`'s: one network step on each episode's chain
+as it ends, then Φ of the batch's states through the identity adjacency; and, with
+``shaped_advantage="monte_carlo"``, A_Φ by the reference's A_comb. Runs of several methods
 can share one program (:mod:`dcnjax.rl.arms`): the state holds each run's :class:`~dcnjax.rl.arms.Arm`
 (plain PPO or not, operator, δ, which reward it learns from), read where those settings act.
 The whole run is one
@@ -125,7 +129,7 @@ class Trainer(NamedTuple):
 class ShapingState:
     """The shaping half of the training state: graph G, the DCN and its optimiser, Φ."""
 
-    graph: graph_lib.TransitionGraph
+    graph: graph_lib.TransitionGraph | episode_graph.EpisodeBuffer  # the latter with graph_mode="episode"
     params: Any
     opt_state: Any
     pagerank_pi: jax.Array  # last ξ, the next PageRank's warm start
@@ -148,8 +152,8 @@ class TrainState:
     env_steps: jax.Array
     episode_returns: RunningReturns  # each env's running (undelayed and delayed) return
     last_true_return: jax.Array  # mean return of the most recently completed episodes
-    recent_returns: RecentReturns  # the last 100 training episodes' undelayed returns
     last_delayed_return: jax.Array
+    recent_returns: RecentReturns  # the last 100 training episodes' undelayed returns
     skipped_updates: jax.Array  # iterations whose update was discarded (dcnjax.rl.health)
     halted: jax.Array  # set by a bad update under on_nonfinite="stop"
     arm: arms_lib.Arm  # the run's method settings, as data (dcnjax.rl.arms)

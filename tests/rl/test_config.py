@@ -128,7 +128,7 @@ def test_presets():
     assert control.env == "corridor" and control.shaping.delta == 0.5 and not control.shaping.shaped_critic
     assert (control.shaping.graph_nodes, control.shaping.graph_assignment) == (64, "centroids")
     assert preset("cpu").shaping.graph_nodes == 128
-    names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, atari, atari_cpu, cpu, control"
+    names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, reference, atari, atari_cpu, cpu, control"
     assert ", ".join(PRESETS) == names
     for name in ("gpu", "seed"):  # "seed" is now "paper"
         with pytest.raises(ValueError, match=f"unknown preset '{name}'; valid presets: {names}"):

@@ -31,6 +31,7 @@ PROGRAM = textwrap.dedent("""
     from dcnjax.rl.config import TrainConfig
     from dcnjax.shaping import ShapingConfig
 
+    inf = float("inf")  # a repr's unbounded clips
     FAST = {config}
     assert jax.device_count() == 4, jax.devices()
     for method in ("none", "dcn"):
@@ -68,7 +69,8 @@ PROGRAM = textwrap.dedent("""
 @pytest.mark.slow
 def test_sharded_training_equals_one_device(fast_config):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
-    names = {"TrainConfig": TrainConfig, "ShapingConfig": ShapingConfig, "PageRankOptions": PageRankOptions}
+    names = {"TrainConfig": TrainConfig, "ShapingConfig": ShapingConfig, "PageRankOptions": PageRankOptions,
+             "inf": float("inf")}
     assert eval(repr(fast_config), names) == fast_config  # the program gets this very config
     program = PROGRAM.format(config=repr(fast_config))
     proc = subprocess.run([sys.executable, "-c", program], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)

@@ -123,8 +123,8 @@ def test_graph_features_refuse_what_they_cannot_read():
     params = cnn.init(*jax.random.split(jax.random.key(0), 3))
     embedding = trainer.graph_features(config_lib.replace(CONFIG, shaping={"graph_features": "embedding"}).shaping,
                                        cnn, (4, 84, 84))
-    np.testing.assert_array_equal(embedding(params, frames), cnn.features(params, frames))  # the trunk's 512
-    assert embedding(params, frames).shape == (3, 512)
+    np.testing.assert_array_equal(embedding(params, None, frames), cnn.features(params, None, frames))  # the trunk's 512
+    assert embedding(params, None, frames).shape == (3, 512)
     mlp = policy.mlp_actor_critic(4, 2, policy_hidden=(8,), value_hidden=(8,))
     with pytest.raises(ValueError, match="needs an actor-critic with features"):
         trainer.graph_features(config_lib.replace(CONFIG, shaping={"graph_features": "embedding"}).shaping, mlp, (4,))

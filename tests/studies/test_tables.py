@@ -84,8 +84,12 @@ def test_label_arms_names_runs_by_the_settings_they_changed():
 
 
 def test_a_run_is_scored_by_its_last_evaluation_or_the_mean_of_all():
-    run = {"final_return": 3.0, "final_train_return": 2.0, "eval_returns": [1.0, 2.0, 6.0]}
-    assert [tables.score(run, f) for f in tables.SCORES] == [3.0, 3.0, 2.0]
+    run = {"final_return": 3.0, "final_train_return": 2.0, "eval_returns": [1.0, 2.0, 6.0], "last100_return": 4.0}
+    assert [tables.score(run, f) for f in tables.SCORES] == [3.0, 3.0, 2.0, 4.0]
+    # a record from before the last-100 score was kept reads it from its metrics, or has none
+    older = {k: v for k, v in run.items() if k != "last100_return"}
+    assert tables.score({**older, "metrics": {"recent_return": [1.0, 5.0]}}, "last100_return") == 5.0
+    assert np.isnan(tables.score({**older, "metrics": {}}, "last100_return"))
     assert np.isnan(tables.score({"eval_returns": []}, "eval_auc"))  # no evaluation, no area
     with pytest.raises(ValueError, match="unknown score 'auc'"):
         tables.score(run, "auc")
