@@ -43,13 +43,14 @@ import shlex
 import shutil
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
 from typing import Literal, Sequence
 
 import tyro
+
+from dcnjax.studies.archive import pack, unpack
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Where unfinished studies' states are committed, one ``<step>.tar.gz`` each.
@@ -216,36 +217,6 @@ def print_commands(steps: Sequence[Step]) -> str:
 
 
 # ---- running the next steps (on the GPU machine) ---------------------------------------------
-
-def pack(folder: Path, target: Path) -> None:
-    """``folder`` into ``target`` (.tar.gz), with only the newest checkpoint of each program (the
-    one ``--resume`` reads) and none once the study is finished."""
-    finished = (folder / "table.md").exists()
-
-    def keep(info: tarfile.TarInfo) -> tarfile.TarInfo | None:
-        parts = Path(info.name).parts
-        if len(parts) >= 2 and parts[1] == "checkpoints":
-            if finished:
-                return None
-            if len(parts) >= 4:
-                steps = [int(p.name) for p in (folder / "checkpoints" / parts[2]).iterdir() if p.name.isdigit()]
-                if parts[3].isdigit() and steps and int(parts[3]) != max(steps):
-                    return None
-        return info
-
-    with tarfile.open(target, "w:gz") as tar:
-        tar.add(folder, arcname=folder.name, filter=keep)
-
-
-def unpack(archive: Path, into: Path) -> Path:
-    """Extract ``archive`` (one folder) into ``into``; returns the folder."""
-    with tarfile.open(archive) as tar:
-        names = {Path(m.name).parts[0] for m in tar.getmembers()}
-        if len(names) != 1:
-            raise ValueError(f"{archive} must hold one folder, holds {sorted(names)}")
-        tar.extractall(into, filter="data")
-    return into / names.pop()
-
 
 def run_step(step: Step, repo: Path, out: Path, seconds: float) -> dict:
     """Run one step in ``seconds`` at most; its folder is packed into ``out``/<name>.tar.gz."""

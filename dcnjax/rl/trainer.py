@@ -225,6 +225,18 @@ def continuous_actor_critic(config: TrainConfig, obs_size: int, action_size: int
                 activation=config.activation)
 
 
+def without_episodes_in_flight(state: TrainState) -> TrainState:
+    """``state`` (one run's or seed-vmapped) with no episode in flight in the shaping's episode
+    buffers (``graph_mode="episode"``; any other state is returned as it is). A run restored in
+    a new process whose host envs restart their episodes (:meth:`dcnjax.envs.host.HostVectorEnv.restart`)
+    needs it too: else the first new episode of each env would be chained onto the lost one's
+    nodes and fitted as one episode."""
+    if state.shaping is None or not isinstance(state.shaping.graph, episode_graph.EpisodeBuffer):
+        return state
+    buffer = state.shaping.graph
+    return state.replace(shaping=state.shaping.replace(graph=buffer.replace(length=jnp.zeros_like(buffer.length))))
+
+
 def seed_keys(seeds) -> jax.Array:
     """Stacked raw PRNG keys, one per seed, for ``jax.vmap(train)``."""
     return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])

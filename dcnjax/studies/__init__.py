@@ -5,7 +5,8 @@
   (``experiments/atari.py``);
 - :mod:`~dcnjax.studies.runs`, :mod:`~dcnjax.studies.checkpoint`,
   :mod:`~dcnjax.studies.compilation`: resumable chunked runs, orbax checkpoints, parallel
-  ahead-of-time compilation;
+  ahead-of-time compilation; :mod:`~dcnjax.studies.archive`: a study's folder as one archive, to
+  continue it elsewhere;
 - :mod:`~dcnjax.studies.cli`: command lines from the config tree (tyro);
 - :mod:`~dcnjax.studies.records`, :mod:`~dcnjax.studies.provenance`,
   :mod:`~dcnjax.studies.tables`, :mod:`~dcnjax.studies.figures`, :mod:`~dcnjax.studies.report`,

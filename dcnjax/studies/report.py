@@ -89,8 +89,9 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
     main = tables.label_arms(records)
     extra = tables.label_arms(list(ablations), reference=records)
     table = tables.results_table(main)
-    text = (f"# {title}\n\n{header.rstrip()}  \n"
-            "Cells: statistic over seeds [95% percentile-bootstrap CI].\n\n" + table)
+    recipe = tables.recipe_note(records + list(ablations))
+    text = (f"# {title}\n\n{header.rstrip()}  \n" + (f"{recipe}  \n" if recipe else "")
+            + "Cells: statistic over seeds [95% percentile-bootstrap CI].\n\n" + table)
     if len(tables.arms(main)) > 1:
         text += ("\n## Probability of improvement\n\nP(X > Y): the chance that a run of X ends above a run of Y "
                  "(ties count half), on the final return; 0.5 = no difference. The last row averages the "
@@ -99,23 +100,23 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
         text += published_section(records, published)
     control_pairs: tuple[tuple[str, str], ...] = ()
     if extra:
+        pairs, control_pairs = tables.ablation_pairs(main, extra)
+        compared = {a for pair in pairs for a in pair}
         envs = {r["env"] for r in extra}
-        methods = {r["method"] for r in extra}
-        beside = [r for r in main if r["env"] in envs and r["method"] in methods and tables.ARM_SEPARATOR not in r["arm"]]
-        # A variant is asked whether it beats its method; a control, whether its method beats it.
-        variants = {tables.arm(r): (tables.METHOD_NAMES[r["method"]], tables.is_control(r)) for r in extra}
-        control_pairs = tuple((m, a) for a, (m, control) in variants.items() if control)
-        pairs = tuple((m, a) if control else (a, m) for a, (m, control) in variants.items())
+        beside = [r for r in main if r["env"] in envs and tables.arm(r) in compared]
         text += ("\n## Ablations\n\nEach ablation arm is named by the settings it changed against the main run of its "
                  "environment and method (shown beside it). A variant is compared as P(variant > method); a negative "
-                 "control of the shaping (Φ shuffled across nodes, or constant) as P(method > control): a gain "
-                 "counts only if it beats the controls too.\n\n" + tables.results_table(beside + extra)
+                 "control of the shaping (Φ shuffled across nodes, or constant) as P(shaped arm > control), for every "
+                 "shaped arm; a variant of PPO (another GAE λ, say: the textbook fix for a delay) both as "
+                 "P(variant > PPO) and as P(shaped arm > variant): a gain counts only if it beats the controls "
+                 "and the baseline's own fixes too.\n\n" + tables.results_table(beside + extra)
                  + "\n" + tables.improvement_table(beside + extra, pairs))
     everything = main + extra
     recovery = tables.recovery_table(everything)
     if recovery:
         text += ("\n## The delay gap recovered\n\nThe share of the delay's damage to PPO that each shaped arm "
-                 "recovers, (R_arm − R_PPO) / (R_PPO undelayed − R_PPO), of the means over seeds, for the final return "
+                 "(and each variant of PPO on the delayed reward) recovers, (R_arm − R_PPO) / (R_PPO undelayed − "
+                 "R_PPO), of the means over seeds, for the final return "
                  "and the area under the evaluation curve; 1 = all of it, 0 = none, below 0 = worse than PPO. "
                  "[95% bootstrap CI], each arm's seeds resampled on their own.\n\n" + recovery)
     if any(len(r["eval_returns"]) > 1 for r in everything if r.get("eval_returns")):
@@ -132,6 +133,9 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
              + tables.results_table(everything, "final_train_return")
              + (f"\n{tables.LAST100_NOTE}\n\n" + tables.results_table(everything, "last100_return")
                 + "\n" + tables.per_seed_table(everything, "last100_return")
+                + ("\nP(X > Y) on this score:\n\n"
+                   + tables.improvement_table(everything, tables.IMPROVEMENTS + control_pairs, "last100_return")
+                   if len(tables.arms(everything)) > 1 else "")
                 if any(np.isfinite(tables.score(r, "last100_return")) for r in everything) else "")
              + (f"\n## Shaping diagnostics\n\n{tables.DIAGNOSTICS_NOTE}\n\n" + diagnostics if shaped else "")
              + (f"\n{footer.strip()}\n" if footer else ""))

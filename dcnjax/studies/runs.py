@@ -53,7 +53,8 @@ class ResumableRun:
 
     ``restart(state) -> state`` mends a state restored from a checkpoint written by another
     process: host envs (:mod:`dcnjax.envs.host`) restart their episodes there (default: the
-    trainer's host env's own ``restart``).
+    trainer's host env's own ``restart``), and the shaping's episode buffers are emptied with
+    them (:func:`dcnjax.rl.trainer.without_episodes_in_flight`).
     """
 
     def __init__(
@@ -85,7 +86,9 @@ class ResumableRun:
         self.keys = trainer.seed_keys(self.seeds)
         self.run_s = 0.0  # seconds of training so far, set by execute
         host = getattr(self.trainer.env, "batched", False)  # a host vector env (dcnjax.envs.host)
-        self.restart = restart if restart is not None or not host else self.trainer.env.restart
+        env_restart = restart if restart is not None or not host else self.trainer.env.restart
+        self.restart = None if env_restart is None else (
+            lambda state: trainer.without_episodes_in_flight(env_restart(state)))
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
 

@@ -146,6 +146,55 @@ def is_control(record: dict) -> bool:
     return shaping.get("potential_control", "none") != "none"
 
 
+def ablation_pairs(main: list[dict], extra: list[dict]) -> tuple[tuple[tuple[str, str], ...], tuple[tuple[str, str], ...]]:
+    """The comparisons P(X > Y) of an ablation table, as (all pairs, the pairs against controls),
+    for ``main`` runs and the ``extra`` (ablation) runs beside them, both :func:`label_arms`-ed:
+
+    - a variant of a shaped method: (variant, method), whether the change helps;
+    - a negative control (:func:`is_control`): (shaped arm, control) for every shaped main arm of
+      its envs, its own method first: a gain counts only if it beats the control;
+    - a variant of PPO (no shaping: another GAE λ, say): (variant, PPO), and (shaped arm, variant)
+      for every shaped main arm: the shaping must beat the baseline's own fixes too."""
+    plain = lambda r: ARM_SEPARATOR not in arm(r)
+    pairs, control_pairs = [], []
+    for a in arms(extra):
+        r = next(x for x in extra if arm(x) == a)
+        method = METHOD_NAMES[r["method"]]
+        shaped = [arm(x) for x in main if x["env"] == r["env"] and plain(x) and x["method"] != "none"]
+        shaped = sorted(dict.fromkeys(shaped), key=lambda s: (s != method, list(METHOD_NAMES.values()).index(s)))
+        if is_control(r):
+            control_pairs += [(s, a) for s in shaped]
+        elif r["method"] == "none":
+            pairs.append((a, method))
+            control_pairs += [(s, a) for s in shaped]
+        else:
+            pairs.append((a, method))
+    pairs = list(dict.fromkeys(pairs + control_pairs))
+    return tuple(pairs), tuple(dict.fromkeys(control_pairs))
+
+
+#: What a report says of runs in the φ_GCN reference's recipe (ShapingConfig.recipe "reference").
+REFERENCE_RECIPE_NOTE = (
+    "Recipe: the φ_GCN reference's (`--preset reference`, docs/method.md §14): φ_GCN and φ_DCN here are "
+    "φ_GCN-ref and φ_DCN-ref (a chain graph per episode, Φ mixed into Monte-Carlo advantages at α = {alpha})."
+)
+
+
+def recipe_note(records: list[dict]) -> str:
+    """A line naming the shaping recipe of ``records``' shaped runs where it is the φ_GCN
+    reference's (``shaping.graph_mode`` "episode"), so that its φ_GCN and φ_DCN read as φ_GCN-ref
+    and φ_DCN-ref; empty for our recipe."""
+    shapings = [r["config"].get("shaping") or {} for r in records if r["method"] != "none"]
+    reference = [s for s in shapings if s.get("graph_mode") == "episode"]
+    if not reference:
+        return ""
+    alphas = ", ".join(f"{a:g}" for a in sorted({float(s.get("delta", float("nan"))) for s in reference}))
+    note = REFERENCE_RECIPE_NOTE.format(alpha=alphas)
+    if len(reference) < len(shapings):
+        note += " Some shaped runs here are in our recipe: they differ in `shaping.graph_mode`."
+    return note
+
+
 def estimate_cell(samples: np.ndarray, statistic: stats.Statistic) -> str:
     """A table cell: the statistic over seeds and its 95% bootstrap CI, ``value [low, high]``."""
     est = stats.bootstrap(samples, statistic)
@@ -307,7 +356,8 @@ def recovery_cell(estimate: stats.Recovery) -> str:
 def recovery_table(records: list[dict], fields: tuple[str, ...] = ("final_return", "eval_auc")) -> str:
     """Markdown: per environment whose records hold plain PPO on the delayed reward (the arm
     ``PPO``) and on the undelayed reward (``delay`` 1), each shaped arm's share of the delay gap
-    it recovers (:func:`dcnjax.studies.stats.recovery_share`, of the means over seeds) [95% bootstrap CI],
+    it recovers, and each variant of PPO on the delayed reward (another GAE λ, say)
+    (:func:`dcnjax.studies.stats.recovery_share`, of the means over seeds) [95% bootstrap CI],
     for each :func:`score` in ``fields``; an empty string where no environment has both."""
     groups = grouped(records)
     envs = list(dict.fromkeys(r["env"] for r in records))
@@ -320,8 +370,8 @@ def recovery_table(records: list[dict], fields: tuple[str, ...] = ("final_return
         undelayed = [r for r in runs if r["method"] == "none" and r["config"]["delay"] == 1]
         if delay == 1 or not delayed or not undelayed:
             continue
-        shaped = [a for a in arms(runs) if any(r["method"] != "none" and r["config"]["delay"] == delay
-                                                for r in groups[(env, a)])]
+        shaped = [a for a in arms(runs) if a != METHOD_NAMES["none"]
+                  and any(r["config"]["delay"] == delay for r in groups[(env, a)])]
         for name in shaped:
             cells = [env, name, f"{np.mean(_finals(delayed)):.1f}", f"{np.mean(_finals(undelayed)):.1f}"]
             for field in fields:

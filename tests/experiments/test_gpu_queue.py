@@ -99,20 +99,6 @@ def test_a_tiny_queue_runs_slices_and_collects_what_came_back(repo, tmp_path, mo
     assert states(copy) == ["done", "done", "to do"]
 
 
-def test_packing_keeps_only_the_newest_checkpoint_and_none_once_finished(tmp_path):
-    folder = tmp_path / "study"
-    for step in (3, 4):
-        (folder / "checkpoints" / "hopper-dcn" / str(step)).mkdir(parents=True)
-        (folder / "checkpoints" / "hopper-dcn" / str(step) / "state").write_text(str(step))
-    (folder / "results.jsonl").write_text("{}\n")
-    gpu_queue.pack(folder, tmp_path / "a.tar.gz")
-    unpacked = gpu_queue.unpack(tmp_path / "a.tar.gz", tmp_path / "a")
-    assert sorted(p.name for p in (unpacked / "checkpoints" / "hopper-dcn").iterdir()) == ["4"]
-    (folder / "table.md").write_text("done")
-    gpu_queue.pack(folder, tmp_path / "b.tar.gz")
-    assert not (gpu_queue.unpack(tmp_path / "b.tar.gz", tmp_path / "b") / "checkpoints").exists()
-
-
 def check_flags(step: gpu_queue.Step) -> None:
     """Parse a step's flags as its script does (and, for a study, check every run's config),
     compiling nothing."""

@@ -18,14 +18,15 @@ import merge_results  # noqa: E402
 ITERATIONS = 4
 
 
-def run(env, method, seed, final, *, delay=20, mu=0.01, control="none", run_s=10.0, budget=300):
+def run(env, method, seed, final, *, delay=20, mu=0.01, control="none", run_s=10.0, budget=300, gae_lambda=None):
     shaping = None if method == "none" else {"operator": method, "pagerank": {"mu": mu}, "potential_control": control}
     returns = np.linspace(0, final, ITERATIONS).tolist()
     return {"env": env, "method": method, "seed": seed, "budget": budget, "final_return": final, "final_train_return": final - 1,
             "eval_returns": returns[1:], "eval_env_steps": [100.0, 200.0, 300.0], "true_returns": returns,
             "env_steps": [0.0, 100.0, 200.0, 300.0], "diagnostics": dict.fromkeys(diagnostics.NAMES, 0.5),
             "metrics": {name: [0.5] * ITERATIONS for name in diagnostics.NAMES},
-            "config": {"env": env, "method": method, "delay": delay, "shaping": shaping},
+            "config": {"env": env, "method": method, "delay": delay, "shaping": shaping,
+                       **({} if gae_lambda is None else {"gae_lambda": gae_lambda})},
             "timing": {"run_s": run_s, "compile_s": 2.0}, "command": f"python experiments/mujoco_delayed.py --envs {env}",
             "device": "gpu:NVIDIA H100", "commit": "abc123"}
 
@@ -47,6 +48,9 @@ def write_parts(tmp_path):
     (tmp_path / "mu").mkdir()
     records_lib.append_records(tmp_path / "mu" / "results.jsonl",
                                [run("hopper", "dcn", 100 + i, float(v), mu=0.1) for i, v in enumerate([1, 2, 3])])
+    (tmp_path / "lambda1").mkdir()
+    records_lib.append_records(tmp_path / "lambda1" / "results.jsonl",
+                               [run("hopper", "none", 100 + i, float(v), gae_lambda=1.0) for i, v in enumerate(LAMBDA1)])
     for control, scores in CONTROLS.items():
         (tmp_path / control).mkdir()
         records_lib.append_records(tmp_path / control / "results.jsonl",
@@ -54,6 +58,7 @@ def write_parts(tmp_path):
 
 
 CONTROLS = {"constant": [65, 75, 25, 85, 95], "shuffled": [0, 1, 2, 3, 4]}  # hopper's negative controls of φ_DCN
+LAMBDA1 = [25, 35, 45, 55, 65]  # hopper's PPO with GAE λ = 1: a variant of the baseline
 
 
 def merge(tmp_path, *argv):
@@ -64,7 +69,7 @@ def test_the_merged_report_holds_every_part_with_independent_statistics(tmp_path
     write_parts(tmp_path)
     out = tmp_path / "merged"
     merge(tmp_path, tmp_path / "hopper", tmp_path / "walker2d", "--ablations", tmp_path / "mu", tmp_path / "constant",
-          tmp_path / "shuffled", "--out", out)
+          tmp_path / "shuffled", tmp_path / "lambda1", "--out", out)
     text = (out / "table.md").read_text()
     main = text[:text.index("## Probability")]
     header = next(line for line in main.splitlines() if line.startswith("| env |"))
@@ -84,21 +89,32 @@ def test_the_merged_report_holds_every_part_with_independent_statistics(tmp_path
     assert f"| hopper | 35.0 | 1550.4 | {dcn:.1f} | 2630.6 | 30.0 | 130.0 |" in beside
     assert "| walker2d | 9.0 | 2413.5 | 3.0 | 4620.9 | 7.0 | – |" in beside
     assert "Gym" in beside and "generalized" in beside and "3M steps" in beside
-    # The ablation: named by what it changed, tabled beside the main φ_DCN of its env; a variant
-    # asked whether it beats φ_DCN, a negative control whether φ_DCN beats it.
+    # The ablation: named by what it changed, tabled beside the main arms of its env; a variant
+    # asked whether it beats φ_DCN, a negative control whether each shaped arm beats it, PPO's
+    # variant whether it beats PPO and whether each shaped arm beats it.
     ablations = text[text.index("## Ablations"):text.index("## The delay gap")]
     mu, constant, shuffled = (f"φ_DCN · shaping.{k}" for k in ("pagerank.mu=0.1", "potential_control=constant",
                                                                "potential_control=shuffled"))
+    lam = "PPO · gae_lambda=1.0"
     assert f"{mu} mean" in ablations and f"{constant} mean" in ablations and "walker2d" not in ablations
+    assert f"{lam} mean" in ablations and "| φ_GCN mean |" in ablations
     header = next(line for line in ablations.splitlines() if line.startswith("| env | P("))
-    assert header == f"| env | P({mu} > φ_DCN) | P(φ_DCN > {constant}) | P(φ_DCN > {shuffled}) |"
-    over_constant = mannwhitneyu(SCORES["hopper"]["dcn"], CONTROLS["constant"]).statistic / 25
-    assert f"| hopper | 0.00 [0.00, 0.00] | {over_constant:.2f} [" in ablations and "| 1.00 [1.00, 1.00] |" in ablations
+    pairs = [(lam, "PPO"), (mu, "φ_DCN"), ("φ_GCN", lam), ("φ_DCN", lam), ("φ_DCN", constant), ("φ_GCN", constant),
+             ("φ_DCN", shuffled), ("φ_GCN", shuffled)]
+    assert header == "| env | " + " | ".join(f"P({x} > {y})" for x, y in pairs) + " |"
+    scores = {"PPO": SCORES["hopper"]["none"], "φ_GCN": SCORES["hopper"]["gcn"], "φ_DCN": SCORES["hopper"]["dcn"],
+              mu: [1, 2, 3], lam: LAMBDA1, constant: CONTROLS["constant"], shuffled: CONTROLS["shuffled"]}
+    row = next(line for line in ablations.splitlines() if line.startswith("| hopper | ") and "[" in line
+               and line.count("|") == len(pairs) + 2)
+    cells = [c.split(" [")[0] for c in row.strip("|").split(" | ")[1:]]
+    expected = [mannwhitneyu(scores[x], scores[y]).statistic / (len(scores[x]) * len(scores[y])) for x, y in pairs]
+    assert cells == [f"{p:.2f}" for p in expected]
     # The share of the delay gap recovered, of the means (walker2d has no undelayed PPO: no row).
     recovered = text[text.index("## The delay gap"):text.index("## Area under")]
     rows = {line.split(" | ")[1]: line for line in recovered.splitlines() if line.startswith("| hopper |")}
-    assert list(rows) == ["φ_GCN", "φ_DCN", mu, constant, shuffled] and "walker2d" not in recovered
+    assert list(rows) == [lam, "φ_GCN", "φ_DCN", mu, constant, shuffled] and "walker2d" not in recovered
     share = lambda arm_scores: (np.mean(arm_scores) - ppo) / (undelayed - ppo)
+    assert f"| {share(LAMBDA1):.0%} [" in rows[lam]
     assert rows["φ_DCN"].startswith(f"| hopper | φ_DCN | 30.0 | 130.0 | {share(SCORES['hopper']['dcn']):.0%} [")
     assert f"| {share(CONTROLS['shuffled']):.0%} [" in rows[shuffled]  # below PPO: a negative share
     # The area under the evaluation curve: evaluations at 1/3, 2/3 and all of the final return.
@@ -110,7 +126,7 @@ def test_the_merged_report_holds_every_part_with_independent_statistics(tmp_path
     # Parts: one row per input, their run times added once per program.
     parts = text[text.index("## Parts"):]
     assert "| hopper | hopper | none, gcn, dcn | 5 | gpu:NVIDIA H100 | abc123 | 40 | 8 |" in parts
-    assert "Run time of all parts together: 100 s" in parts
+    assert "Run time of all parts together: 110 s" in parts
     for name in ("curves.png", "ablations.png", "diagnostics.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| hopper | 30.0 [" in capsys.readouterr().out  # printed too

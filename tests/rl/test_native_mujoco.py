@@ -11,6 +11,7 @@ import pytest
 
 from dcnjax.envs import host as host_envs, native_mujoco
 from dcnjax.rl import config as config_lib, evaluation, host_loop, host_rollout, trainer
+from dcnjax.shaping import reference_recipe
 from dcnjax.studies import compilation, runs as runs_lib
 
 #: Short episodes (a time limit of 25 steps) so that a small batch holds ends of both kinds.
@@ -151,3 +152,25 @@ def test_a_run_restored_in_a_new_pool_restarts_its_episodes_and_trains_on(tmp_pa
     assert history["iteration"].shape == (1, 4) and np.isfinite(history["policy_loss"]).all()
     np.testing.assert_array_equal(state.env_steps, [4 * cfg.batch_size])
     resumed.close()
+
+
+def test_a_restored_run_in_the_reference_recipe_starts_no_episode_on_a_lost_one(tmp_path):
+    """With graph_mode="episode" the restart also empties the episode buffers, so that a new
+    episode is not chained onto the nodes of the one lost with the old envs; the rest of the state
+    is kept. Negative control: the envs' restart alone leaves the lengths as they were."""
+    cfg = config_lib.replace(CONFIG, policy_distribution="gaussian", activation="tanh", shaping=reference_recipe())
+    run = runs_lib.ResumableRun(cfg, [0, 1], tmp_path, 2)
+    state = jax.jit(jax.vmap(run.trainer.init))(run.keys, run.arms)
+    buffer = state.shaping.graph
+    lengths = jnp.full(buffer.length.shape, 7, jnp.int32)
+    state = state.replace(shaping=state.shaping.replace(graph=buffer.replace(length=lengths)))
+    restarted = run.restart(state)
+    np.testing.assert_array_equal(restarted.shaping.graph.length, 0)
+    jax.tree.map(np.testing.assert_array_equal, (restarted.shaping.params, restarted.shaping.graph.features, restarted.params),
+                 (state.shaping.params, state.shaping.graph.features, state.params))
+    assert not np.array_equal(restarted.env_state.slot, state.env_state.slot)  # new envs
+    np.testing.assert_array_equal(run.trainer.env.restart(state).shaping.graph.length, lengths)
+    run.close()
+    # our recipe's shaping state holds no episode buffer: nothing to empty
+    ours = jax.vmap(trainer.make_trainer(CONFIG, env=recorded_env()).init)(run.keys)
+    assert trainer.without_episodes_in_flight(ours) is ours

@@ -98,6 +98,17 @@ def test_a_run_is_scored_by_its_last_evaluation_or_the_mean_of_all():
     assert not tables.is_control({"config": {"shaping": None}})  # plain PPO
 
 
+def test_the_reference_recipe_is_named_in_the_report():
+    shaped = lambda method, mode, delta=0.6: {"method": method, "config": {"shaping": {"graph_mode": mode, "delta": delta}}}
+    ppo = {"method": "none", "config": {"shaping": None}}
+    note = tables.recipe_note([ppo, shaped("gcn", "episode"), shaped("dcn", "episode")])
+    assert "φ_GCN-ref and φ_DCN-ref" in note and "α = 0.6)" in note and "our recipe" not in note
+    assert "α = 0.6, 1)" in tables.recipe_note([shaped("dcn", "episode"), shaped("dcn", "episode", 1.0)])
+    assert "our recipe" in tables.recipe_note([shaped("dcn", "episode"), shaped("dcn", "trajectory")])
+    assert tables.recipe_note([ppo, shaped("dcn", "trajectory")]) == ""  # ours: no note
+    assert tables.recipe_note([ppo]) == ""
+
+
 def test_a_run_sits_beside_an_anchor_only_at_the_anchors_budget():
     from dcnjax.studies.published import Anchor
 

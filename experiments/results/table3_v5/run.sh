@@ -1,11 +1,25 @@
 #!/usr/bin/env bash
 # Issue 41's study, in its order, resumable: each part is one command and one folder; a part with
-# a table.md is done, one with checkpoints is resumed (--resume), any other is started.
+# a table.md is done, one with checkpoints is resumed (--resume), any other is started. A part not
+# yet in OUT_ROOT whose state is committed (state/<part>.tar.gz beside this script) starts from it.
 # Usage: bash experiments/results/table3_v5/run.sh OUT_ROOT [PART ...]   (default: every part, in order)
+#        bash experiments/results/table3_v5/run.sh --save OUT_ROOT STATE_DIR
+#            packs each unfinished part's state (its records and newest checkpoints) into
+#            STATE_DIR/<part>.tar.gz, to commit under state/ (safe beside the running study)
 set -euo pipefail
+PY=${PYTHON:-python}
+HERE=$(cd "$(dirname "$0")" && pwd)
+if [ "${1:-}" = "--save" ]; then
+  OUT=${2:?usage: run.sh --save OUT_ROOT STATE_DIR}; DEST=${3:?usage: run.sh --save OUT_ROOT STATE_DIR}
+  for dir in "$OUT"/*/; do
+    dir=${dir%/}
+    [ -d "$dir/checkpoints" ] && [ ! -f "$dir/table.md" ] || continue
+    $PY -m dcnjax.studies.archive pack "$dir" "$DEST/$(basename "$dir").tar.gz"
+  done
+  exit 0
+fi
 OUT=${1:?usage: run.sh OUT_ROOT [PART ...]}
 shift
-PY=${PYTHON:-python}
 STUDY="experiments/mujoco_delayed.py --total-steps 3000000 --delay 20 --no-progress"
 REF="--preset reference"
 OURS="--preset paper --eval-envs 16"
@@ -34,6 +48,9 @@ ORDER=(hopper_reference_main hopper_reference_constant hopper_reference_lambda1
 for part in "${ORDER[@]}"; do
   dir="$OUT/$part"
   if [ -f "$dir/table.md" ]; then echo "$part: done"; continue; fi
+  if [ ! -d "$dir" ] && [ -f "$HERE/state/$part.tar.gz" ]; then
+    $PY -m dcnjax.studies.archive unpack "$HERE/state/$part.tar.gz" "$OUT" > /dev/null
+  fi
   resume=""; [ -d "$dir/checkpoints" ] && resume="--resume"
   echo "$part: $(date -u +%H:%M) ${resume:-start}"
   $PY $STUDY ${PARTS[$part]} --out "$dir" $resume > "$OUT/$part.log" 2>&1

@@ -1,0 +1,46 @@
+"""A study folder's archive (dcnjax.studies.archive): what --resume needs and nothing else."""
+
+from dcnjax.studies import archive
+
+
+def study_folder(root):
+    folder = root / "study"
+    for program, steps in (("hopper-dcn", (3, 4)), ("hopper-none", (2,))):
+        for step in steps:
+            (folder / "checkpoints" / program / str(step)).mkdir(parents=True)
+            (folder / "checkpoints" / program / str(step) / "state").write_text(f"{program} {step}")
+    # orbax's folder for a checkpoint still being written: newest by number, but not complete
+    (folder / "checkpoints" / "hopper-dcn" / "5.orbax-checkpoint-tmp-1").mkdir()
+    (folder / "results.jsonl").write_text("{}\n")
+    return folder
+
+
+def test_packing_keeps_each_programs_newest_complete_checkpoint(tmp_path):
+    folder = study_folder(tmp_path)
+    archive.pack(folder, tmp_path / "a.tar.gz")
+    unpacked = archive.unpack(tmp_path / "a.tar.gz", tmp_path / "a")
+    assert unpacked == tmp_path / "a" / "study"
+    assert sorted(p.name for p in (unpacked / "checkpoints" / "hopper-dcn").iterdir()) == ["4"]
+    assert (unpacked / "checkpoints" / "hopper-dcn" / "4" / "state").read_text() == "hopper-dcn 4"
+    assert sorted(p.name for p in (unpacked / "checkpoints" / "hopper-none").iterdir()) == ["2"]
+    assert (unpacked / "results.jsonl").read_text() == "{}\n"
+    assert not (tmp_path / "a.tar.gz.partial").exists()
+
+
+def test_a_finished_study_is_packed_without_checkpoints(tmp_path):
+    folder = study_folder(tmp_path)
+    (folder / "table.md").write_text("done")
+    archive.pack(folder, tmp_path / "b.tar.gz")
+    unpacked = archive.unpack(tmp_path / "b.tar.gz", tmp_path / "b")
+    assert not (unpacked / "checkpoints").exists() and (unpacked / "table.md").exists()
+
+
+def test_command_line(tmp_path, capsys):
+    folder = study_folder(tmp_path)
+    assert archive.main(["pack", str(folder), str(tmp_path / "state" / "s.tar.gz")]) == 0
+    assert "MiB" in capsys.readouterr().out
+    assert archive.main(["unpack", str(tmp_path / "state" / "s.tar.gz"), str(tmp_path / "u")]) == 0
+    assert (tmp_path / "u" / "study" / "checkpoints" / "hopper-dcn" / "4").is_dir()
+    assert archive.main(["pack", str(tmp_path / "nothing"), str(tmp_path / "x.tar.gz")]) == 1
+    assert "no such folder" in capsys.readouterr().err
+    assert archive.main(["unzip", str(folder), str(tmp_path)]) == 2
