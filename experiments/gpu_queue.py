@@ -105,14 +105,28 @@ TABLE3_ARMS = {  # folder suffix -> (the arms, their flags)
     "_shuffled": ("φ_DCN with Φ shuffled across nodes (the ranking control)",
                   ("--methods", "dcn", "--shaping.potential-control", "shuffled")),
 }
+#: Issue 41's reference block at full scale (its CPU study: experiments/results/table3_v5/): the
+#: φ_GCN reference's PPO and shaping, with its Monte-Carlo-mix control and PPO with GAE λ = 1.
+TABLE3_REFERENCE = ("experiments/mujoco_delayed.py", "--preset", "reference", "--delay", "20", "--total-steps",
+                    "3000000", "--seeds", "10", "--seed-start", "100", "--checkpoint-every", "25", "--no-progress")
+TABLE3_REFERENCE_ARMS = {
+    "_reference": ("PPO, φ_GCN-ref, φ_DCN-ref and undelayed PPO in the reference's recipe, one program",
+                   ("--methods", "none", "gcn", "dcn", "--undelayed-ppo", "--share-programs")),
+    "_reference_constant": ("φ_DCN-ref with a constant Φ (the Monte-Carlo-mix control)",
+                            ("--methods", "dcn", "--shaping.potential-control", "constant")),
+    "_reference_lambda1": ("PPO with GAE λ = 1 in the reference's recipe (the textbook fix for a delay)",
+                           ("--methods", "none", "--gae-lambda", "1.0")),
+}
 PARITY_ENVS = {"halfcheetah": "brax_halfcheetah", "ant": "brax_ant"}
 PILOT_GAMES = ("ms_pacman", "gopher", "demon_attack", "amidar", "fishing_derby")
 
 
 def table3_steps() -> list[Step]:
+    """Per env, our recipe's arms (the `paper` preset), then the reference block's."""
+    blocks = ((TABLE3, TABLE3_ARMS), (TABLE3_REFERENCE, TABLE3_REFERENCE_ARMS))
     return [Step(f"table3_{env}{suffix}", f"Table 3 at full scale, {env}: {arms} (3M steps × 10 seeds, delay 20)",
-                 "study", (*TABLE3, "--envs", env, *flags, "--out", "{out}"), f"experiments/results/table3/{env}{suffix}")
-            for env in TABLE3_ENVS for suffix, (arms, flags) in TABLE3_ARMS.items()]
+                 "study", (*common, "--envs", env, *flags, "--out", "{out}"), f"experiments/results/table3/{env}{suffix}")
+            for env in TABLE3_ENVS for common, block in blocks for suffix, (arms, flags) in block.items()]
 
 
 def parity_steps() -> list[Step]:

@@ -112,6 +112,14 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
                  "and the baseline's own fixes too.\n\n" + tables.results_table(beside + extra)
                  + "\n" + tables.improvement_table(beside + extra, pairs))
     everything = main + extra
+    scored = ("final_return",) + (("last100_return",) if any(np.isfinite(tables.score(r, "last100_return"))
+                                                            for r in everything) else ())
+    verdicts = tables.claims_table(everything, control_pairs, scored)
+    if verdicts:
+        text += ("\n## The seed's claims\n\nEach claim's verdict from the comparisons it rests on: **yes** where "
+                 "every P(X > Y)'s 95% CI lies above 0.5, **no** where one lies below it, else **not separated**. "
+                 "Claim 3 asks whether a gain of φ_DCN is the graph's: whether it beats PPO and every control that "
+                 "could fake it (a constant or shuffled Φ, PPO's own variants).\n\n" + verdicts)
     recovery = tables.recovery_table(everything)
     if recovery:
         text += ("\n## The delay gap recovered\n\nThe share of the delay's damage to PPO that each shaped arm "

@@ -320,6 +320,58 @@ def improvement_table(records: list[dict], pairs: tuple[tuple[str, str], ...] = 
     return "\n".join(lines) + "\n"
 
 
+def verdict(estimates: list[stats.Estimate]) -> str:
+    """A claim's verdict from its comparisons' P(X > Y) estimates (each X must beat its Y):
+    ``yes`` where every 95% CI lies above 0.5, ``no`` where any lies below it (a Y beats its X),
+    else ``not separated``."""
+    if estimates and all(e.low > 0.5 for e in estimates):
+        return "yes"
+    if any(e.high < 0.5 for e in estimates):
+        return "no"
+    return "not separated"
+
+
+def claims(controls: tuple[tuple[str, str], ...] = ()) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
+    """The seed's three claims as the comparisons P(X > Y) each needs above 0.5: φ_DCN over
+    φ_GCN; φ_DCN over PPO on the delayed reward; and, for a gain to be the graph's, φ_DCN over
+    PPO and over every control in ``controls`` (pairs of :func:`ablation_pairs`: a constant or
+    shuffled Φ, PPO's own variants); without controls, no third claim."""
+    mine = tuple(p for p in controls if p[0] == "φ_DCN")
+    return (("1. φ_DCN beats φ_GCN", (("φ_DCN", "φ_GCN"),)),
+            ("2. φ_DCN beats PPO under the delay", (("φ_DCN", "PPO"),))) + (
+        (("3. the gain is the graph's (φ_DCN beats PPO and every control)", (("φ_DCN", "PPO"),) + mine),) if mine else ())
+
+
+def claims_table(records: list[dict], controls: tuple[tuple[str, str], ...] = (),
+                 fields: tuple[str, ...] = ("final_return",)) -> str:
+    """Markdown: per environment (and, with several, their mean, stratified bootstrap) and claim
+    of :func:`claims`, its :func:`verdict` and the P(X > Y) [95% CI] it rests on, for each
+    :func:`score` in ``fields``; a claim with none of its arms in ``records`` is left out."""
+    groups = grouped(records)
+    envs = list(dict.fromkeys(r["env"] for r in records))
+    scores = lambda env, a, f: _finals(groups.get((env, a), []), f)
+    fmt = lambda e: f"{e.value:.2f} [{e.low:.2f}, {e.high:.2f}]"
+    lines = ["| env | claim | " + " | ".join(f"{SCORE_LABELS[f]}: verdict, P(X > Y)" for f in fields) + " |",
+             "|" + "---|" * (len(fields) + 2)]
+    for env in envs + (["**all**"] if len(envs) > 1 else []):
+        for claim, pairs in claims(controls):
+            cells = []
+            for f in fields:
+                found = []
+                for x, y in pairs:
+                    tasks = [(scores(e, x, f), scores(e, y, f)) for e in (envs if env == "**all**" else [env])]
+                    tasks = [(sx, sy) for sx, sy in tasks if sx.size and sy.size]
+                    if tasks:
+                        est = (stats.mean_probability_of_improvement(tasks) if env == "**all**"
+                               else stats.probability_of_improvement(*tasks[0]))
+                        found.append((f"P({x} > {y})", est))
+                cells.append(f"**{verdict([e for _, e in found])}**: " + "; ".join(f"{n} = {fmt(e)}" for n, e in found)
+                             if found else "")
+            if any(cells):
+                lines.append(f"| {env} | {claim} | " + " | ".join(c or "–" for c in cells) + " |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
 def published_comparison_table(records: list[dict], published: dict[str, dict[str, float]]) -> str:
     """Markdown: per environment of a study's records (its main runs: one config per method
     and delay), our mean final return of φ_GCN and φ_DCN beside a published table's means

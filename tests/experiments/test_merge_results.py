@@ -92,7 +92,7 @@ def test_the_merged_report_holds_every_part_with_independent_statistics(tmp_path
     # The ablation: named by what it changed, tabled beside the main arms of its env; a variant
     # asked whether it beats φ_DCN, a negative control whether each shaped arm beats it, PPO's
     # variant whether it beats PPO and whether each shaped arm beats it.
-    ablations = text[text.index("## Ablations"):text.index("## The delay gap")]
+    ablations = text[text.index("## Ablations"):text.index("## The seed's claims")]
     mu, constant, shuffled = (f"φ_DCN · shaping.{k}" for k in ("pagerank.mu=0.1", "potential_control=constant",
                                                                "potential_control=shuffled"))
     lam = "PPO · gae_lambda=1.0"
@@ -109,6 +109,14 @@ def test_the_merged_report_holds_every_part_with_independent_statistics(tmp_path
     cells = [c.split(" [")[0] for c in row.strip("|").split(" | ")[1:]]
     expected = [mannwhitneyu(scores[x], scores[y]).statistic / (len(scores[x]) * len(scores[y])) for x, y in pairs]
     assert cells == [f"{p:.2f}" for p in expected]
+    # The seed's claims: walker2d's φ_DCN is below its φ_GCN in every pair, a "no"; claim 3 rests on
+    # PPO and every control of φ_DCN (PPO's variant included), in the ablations' order.
+    verdicts = text[text.index("## The seed's claims"):text.index("## The delay gap")]
+    assert "| walker2d | 1. φ_DCN beats φ_GCN | **no**: P(φ_DCN > φ_GCN) = 0.00 [0.00, 0.00] |" in verdicts
+    claim3 = next(line for line in verdicts.splitlines() if line.startswith("| hopper | 3."))
+    named = [part.split(" = ")[0] for part in claim3.split(": ", 1)[1].split("; ")]
+    assert named == [f"P(φ_DCN > {y})" for y in ("PPO", lam, constant, shuffled)]
+    assert f"P(φ_DCN > {shuffled}) = 1.00 [1.00, 1.00]" in claim3 and "| **all** | 2. φ_DCN beats PPO" in verdicts
     # The share of the delay gap recovered, of the means (walker2d has no undelayed PPO: no row).
     recovered = text[text.index("## The delay gap"):text.index("## Area under")]
     rows = {line.split(" | ")[1]: line for line in recovered.splitlines() if line.startswith("| hopper |")}

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dcnjax.rl import diagnostics
-from dcnjax.studies import tables
+from dcnjax.studies import stats, tables
 
 
 def test_final_train_return_is_the_mean_over_the_episodes_of_the_last_tenth():
@@ -96,6 +96,16 @@ def test_a_run_is_scored_by_its_last_evaluation_or_the_mean_of_all():
     control = lambda c: {"config": {"shaping": {"potential_control": c}}}
     assert tables.is_control(control("constant")) and not tables.is_control(control("none"))
     assert not tables.is_control({"config": {"shaping": None}})  # plain PPO
+
+
+def test_a_claims_verdict_needs_every_comparison_above_even():
+    e = lambda low, high: stats.Estimate(value=(low + high) / 2, low=low, high=high)
+    assert tables.verdict([e(0.6, 0.9), e(0.51, 0.8)]) == "yes"
+    assert tables.verdict([e(0.6, 0.9), e(0.4, 0.8)]) == "not separated"  # one CI holds 0.5
+    assert tables.verdict([e(0.6, 0.9), e(0.1, 0.45)]) == "no"  # a control beats the method
+    assert tables.verdict([]) == "not separated"
+    assert [p for _, p in tables.claims((("φ_DCN", "c"), ("φ_GCN", "c")))][2] == (("φ_DCN", "PPO"), ("φ_DCN", "c"))
+    assert len(tables.claims()) == 2  # no control, no claim that the gain is the graph's
 
 
 def test_the_reference_recipe_is_named_in_the_report():
