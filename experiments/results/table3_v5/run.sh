@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Issue 41's study, in its order, resumable: each part is one command and one folder; a part with
-# a table.md is done, one with checkpoints is resumed (--resume), any other is started. A part not
-# yet in OUT_ROOT whose state is committed (state/<part>.tar.gz beside this script) starts from it.
+# a table.md (in OUT_ROOT or committed beside this script) is done, one with checkpoints is resumed
+# (--resume), any other is started. A part not yet in OUT_ROOT whose state is committed
+# (state/<part>.tar.gz beside this script) starts from it.
 # Usage: bash experiments/results/table3_v5/run.sh OUT_ROOT [PART ...]   (default: every part, in order)
 #        bash experiments/results/table3_v5/run.sh --save OUT_ROOT STATE_DIR
 #            packs each unfinished part's state (its records and newest checkpoints) into
@@ -47,11 +48,11 @@ ORDER=(hopper_reference_main hopper_reference_constant hopper_reference_lambda1
 [ $# -gt 0 ] && ORDER=("$@")
 for part in "${ORDER[@]}"; do
   dir="$OUT/$part"
-  if [ -f "$dir/table.md" ]; then echo "$part: done"; continue; fi
+  if [ -f "$dir/table.md" ] || [ -f "$HERE/$part/table.md" ]; then echo "$part: done"; continue; fi
   if [ ! -d "$dir" ] && [ -f "$HERE/state/$part.tar.gz" ]; then
     $PY -m dcnjax.studies.archive unpack "$HERE/state/$part.tar.gz" "$OUT" > /dev/null
   fi
   resume=""; [ -d "$dir/checkpoints" ] && resume="--resume"
   echo "$part: $(date -u +%H:%M) ${resume:-start}"
-  $PY $STUDY ${PARTS[$part]} --out "$dir" $resume > "$OUT/$part.log" 2>&1
+  $PY $STUDY ${PARTS[$part]} --out "$dir" $resume >> "$OUT/$part.log" 2>&1
 done
