@@ -21,7 +21,7 @@ and leaves something worth keeping. Three kinds of step (:class:`Step`):
   runs and the newest checkpoint of the others, a few MB), kept committed under
   ``experiments/gpu_queue_state/`` so that any checkout with a GPU continues it; a finished one
   comes back as its folder (``table.md``, ``results.jsonl``, figures), which lands under
-  ``experiments/results/``. Done when ``<lands>/table.md`` is committed.
+  ``experiments/results/`` (its records compressed, ``results.jsonl.xz``). Done when ``<lands>/table.md`` is committed.
 
 ``--next N`` runs the next N steps not done, in order, within ``--budget-s`` seconds: a benchmark
 or records step starts only if its estimate fits what is left, a study slice only if at least
@@ -50,7 +50,7 @@ from typing import Literal, Sequence
 
 import tyro
 
-from dcnjax.studies.archive import pack, unpack
+from dcnjax.studies.archive import compress_records, pack, unpack
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Where unfinished studies' states are committed, one ``<step>.tar.gz`` each.
@@ -327,6 +327,7 @@ def collect(steps: Sequence[Step], folder: Path, repo: Path) -> list[str]:
                 if lands.exists():
                     shutil.rmtree(lands)
                 shutil.copytree(work, lands, ignore=shutil.ignore_patterns("checkpoints", "step.json"))
+                compress_records(lands)  # committed as results.jsonl.xz
                 state.unlink(missing_ok=True)
                 changed += [step.lands, str(state.relative_to(repo))]
             elif not report["finished"]:

@@ -2,6 +2,7 @@
 
     python -m dcnjax.studies.archive pack FOLDER TARGET.tar.gz     # what --resume needs, a few MB
     python -m dcnjax.studies.archive unpack TARGET.tar.gz INTO     # gives INTO/<FOLDER's name>
+    python -m dcnjax.studies.archive compress FOLDER               # its records as results.jsonl.xz
 
 A study folder (``experiments/mujoco_delayed.py --out FOLDER``) holds ``results.jsonl``,
 ``study.json`` and, while unfinished, ``checkpoints/<program>/<step>/`` (orbax, one folder a
@@ -10,7 +11,9 @@ of each program only its newest *complete* checkpoint (orbax writes a checkpoint
 folder and renames it to its step when done, so a temporary folder is one still being written and
 is left out; packing beside a running study is safe), and none once ``table.md`` says the study is
 finished. The GPU queue (``experiments/gpu_queue.py``) and long CPU studies that outlive a session
-(``experiments/results/table3_v5/run.sh``) commit such archives.
+(``experiments/results/table3_v5/run.sh``) commit such archives. ``compress`` makes a finished
+study's records file ``results.jsonl.xz`` (:func:`dcnjax.studies.records.compress`: about 4×
+smaller; every reader takes it where ``results.jsonl`` would be), before it is committed.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ from __future__ import annotations
 import sys
 import tarfile
 from pathlib import Path
+
+from dcnjax.studies import records
 
 
 def _newest_step(program: Path) -> str | None:
@@ -60,16 +65,34 @@ def unpack(archive: Path, into: Path) -> Path:
     return Path(into) / names.pop()
 
 
+def compress_records(folder: Path) -> list[Path]:
+    """Every ``results.jsonl`` under the finished study ``folder`` as ``results.jsonl.xz``
+    (:func:`dcnjax.studies.records.compress`); refuses an unfinished study (no ``table.md``),
+    which still appends to its records."""
+    folder = Path(folder)
+    if not (folder / "table.md").exists():
+        raise ValueError(f"{folder} is not a finished study (no table.md): its records are still written")
+    return [records.compress(f) for f in sorted(folder.rglob("results.jsonl"))]
+
+
 def main(argv: list[str]) -> int:
-    usage = "usage: python -m dcnjax.studies.archive pack FOLDER TARGET.tar.gz | unpack ARCHIVE INTO"
-    if len(argv) != 3 or argv[0] not in ("pack", "unpack"):
+    usage = ("usage: python -m dcnjax.studies.archive pack FOLDER TARGET.tar.gz | unpack ARCHIVE INTO "
+             "| compress FOLDER")
+    if not ((len(argv) == 3 and argv[0] in ("pack", "unpack")) or (len(argv) == 2 and argv[0] == "compress")):
         print(usage, file=sys.stderr)
         return 2
-    verb, source, destination = argv
+    verb, source, destination = (*argv, None)[:3]
     if not Path(source).exists():
-        print(f"{source}: no such {'folder' if verb == 'pack' else 'archive'}", file=sys.stderr)
+        print(f"{source}: no such {'archive' if verb == 'unpack' else 'folder'}", file=sys.stderr)
         return 1
-    if verb == "pack":
+    if verb == "compress":
+        try:
+            for path in compress_records(Path(source)):
+                print(f"{path}: {path.stat().st_size / 2**20:.1f} MiB")
+        except ValueError as e:
+            print(e, file=sys.stderr)
+            return 1
+    elif verb == "pack":
         pack(Path(source), Path(destination))
         print(f"{destination}: {Path(destination).stat().st_size / 2**20:.1f} MiB")
     else:

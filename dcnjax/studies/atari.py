@@ -142,7 +142,7 @@ def main(args: AtariArgs) -> Path:
     out = study.prepare_out(args, seeds, name="atari")
     info, command = provenance.environment_info(), provenance.command_line()
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
-    records = records_lib.read_records(out / "results.jsonl") if (out / "results.jsonl").exists() else []
+    records = records_lib.read_records(out / "results.jsonl") if records_lib.stored(out / "results.jsonl") else []
     finished = {records_lib.run_key(r)[:2] for r in records}
     todo = {key: cfg for key, cfg in configs.items() if key not in finished}
     if finished:

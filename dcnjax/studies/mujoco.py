@@ -336,7 +336,7 @@ def main(args: StudyArgs) -> Path:
     info = provenance.environment_info()
     command = provenance.command_line()
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
-    records = records_lib.read_records(out / "results.jsonl") if (out / "results.jsonl").exists() else []
+    records = records_lib.read_records(out / "results.jsonl") if records_lib.stored(out / "results.jsonl") else []
     finished = {records_lib.run_key(r)[:3] for r in records}
     todo = {key: cfg for key, cfg in configs.items() if key not in finished}
     if finished:

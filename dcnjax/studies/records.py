@@ -1,8 +1,10 @@
-"""The JSON-lines record of runs: atomic writes and appends, reading it back, and comparing two."""
+"""The JSON-lines record of runs: atomic writes and appends, reading it back (plain, or
+compressed at rest as ``<name>.xz``), and comparing two."""
 
 from __future__ import annotations
 
 import json
+import lzma
 import os
 from pathlib import Path
 from typing import Iterable
@@ -28,13 +30,19 @@ def write_atomic(path: Path, data: str | bytes) -> None:
 
 def append_records(path: Path, records: Iterable[dict]) -> None:
     """Append JSON lines to ``path`` atomically: the old lines plus the new ones replace the
-    file in one rename, so an interrupted append never truncates or half-writes it."""
+    file in one rename, so an interrupted append never truncates or half-writes it. Where only
+    the compressed form ``path.xz`` is kept (:func:`compress`), its lines are the old ones and the
+    plain file replaces it."""
     path = Path(path)
-    old = path.read_bytes() if path.exists() else b""
+    kept = stored(path)
+    packed = kept is not None and kept != path
+    old = (lzma.decompress(kept.read_bytes()) if packed else kept.read_bytes()) if kept is not None else b""
     if old and not old.endswith(b"\n"):
         old += b"\n"
     new = "".join(json.dumps(r, default=_jsonable) + "\n" for r in records).encode("utf-8")
     write_atomic(path, old + new)
+    if packed:
+        kept.unlink()
 
 
 def _jsonable(x):
@@ -57,9 +65,41 @@ def flatten(nested: dict, prefix: str = "") -> dict:
     return out
 
 
+#: The suffix of a records file compressed at rest (xz): a finished study's committed records,
+#: ``results.jsonl.xz``, read wherever its ``results.jsonl`` would be (:func:`stored`).
+COMPRESSED = ".xz"
+
+
+def stored(path: Path) -> Path | None:
+    """Where the records file ``path`` is kept: ``path`` itself if it exists, else its compressed
+    form ``path.xz`` if that does (:func:`compress`), else ``None``."""
+    path = Path(path)
+    for candidate in (path, path.with_name(path.name + COMPRESSED)):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
 def read_records(path: Path) -> list[dict]:
-    with open(path, encoding="utf-8") as f:
+    """The records of the JSON-lines file ``path``, or of its compressed form (:func:`stored`)."""
+    found = stored(path)
+    if found is None:
+        raise FileNotFoundError(f"no records at {path} (nor {Path(path).name + COMPRESSED})")
+    opener = lzma.open if found.name.endswith(COMPRESSED) else open
+    with opener(found, "rt", encoding="utf-8") as f:
         return [json.loads(line) for line in f if line.strip()]
+
+
+def compress(path: Path) -> Path:
+    """Replace the records file ``path`` by ``path.xz`` (xz, about 4× smaller for a study's
+    per-iteration metrics), for committing a finished study; returns the new file. The records
+    read back identical (:func:`read_records`); a study still being written appends to a plain
+    file, so compress only finished ones."""
+    path = Path(path)
+    target = path.with_name(path.name + COMPRESSED)
+    write_atomic(target, lzma.compress(path.read_bytes(), preset=9))
+    path.unlink()
+    return target
 
 
 #: A study record's result fields (older records lack the evaluation ones).

@@ -274,7 +274,7 @@ def diagnostics_table(records: list[dict], row: tuple[str, ...] = ("env", "metho
     for key, runs in groups.items():
         cells = [str(v) for v in key]
         for name in diagnostics.NAMES:
-            values = np.array([r["diagnostics"][name] for r in runs], np.float64)
+            values = np.array([r["diagnostics"].get(name, np.nan) for r in runs], np.float64)  # older records lack newer ones
             values = values[np.isfinite(values)]
             cells.append(f"{values.mean():.3f} [{values.min():.3f}, {values.max():.3f}]" if values.size else "–")
         if with_return:

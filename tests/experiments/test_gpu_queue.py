@@ -86,7 +86,7 @@ def test_a_tiny_queue_runs_slices_and_collects_what_came_back(repo, tmp_path, mo
                                                       "experiments/results/tiny"]
     lands = repo / "experiments" / "results" / "tiny"
     assert not (repo / gpu_queue.STATE / "tiny_study.tar.gz").exists() and not (lands / "checkpoints").exists()
-    assert {"results.jsonl", "table.md", "study.json", "step.log"} <= {p.name for p in lands.iterdir()}
+    assert {"results.jsonl.xz", "table.md", "study.json", "step.log"} <= {p.name for p in lands.iterdir()}  # records compressed
     (record,) = records_lib.read_records(lands / "results.jsonl")
     assert record["timing"]["resumed_at_iteration"] == 1 and len(record["true_returns"]) == 6
     commit_all(repo, "second slot")

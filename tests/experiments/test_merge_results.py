@@ -67,6 +67,7 @@ def merge(tmp_path, *argv):
 
 def test_the_merged_report_holds_every_part_with_independent_statistics(tmp_path, capsys):
     write_parts(tmp_path)
+    records_lib.compress(tmp_path / "walker2d" / "results.jsonl")  # a part committed compressed reads the same
     out = tmp_path / "merged"
     merge(tmp_path, tmp_path / "hopper", tmp_path / "walker2d", "--ablations", tmp_path / "mu", tmp_path / "constant",
           tmp_path / "shuffled", tmp_path / "lambda1", "--out", out)

@@ -1,6 +1,6 @@
 """A study folder's archive (dcnjax.studies.archive): what --resume needs and nothing else."""
 
-from dcnjax.studies import archive
+from dcnjax.studies import archive, records
 
 
 def study_folder(root):
@@ -44,3 +44,16 @@ def test_command_line(tmp_path, capsys):
     assert archive.main(["pack", str(tmp_path / "nothing"), str(tmp_path / "x.tar.gz")]) == 1
     assert "no such folder" in capsys.readouterr().err
     assert archive.main(["unzip", str(folder), str(tmp_path)]) == 2
+
+
+def test_a_finished_studys_records_are_compressed_and_an_unfinished_ones_refused(tmp_path, capsys):
+    folder = study_folder(tmp_path)
+    (folder / "part").mkdir()
+    records.append_records(folder / "part" / "results.jsonl", [{"seed": 1}])
+    assert archive.main(["compress", str(folder)]) == 1 and "not a finished study" in capsys.readouterr().err
+    assert (folder / "results.jsonl").exists()
+    (folder / "table.md").write_text("done")
+    assert archive.main(["compress", str(folder)]) == 0
+    assert sorted(p.relative_to(folder).as_posix() for p in folder.rglob("results.jsonl*")) == [
+        "part/results.jsonl.xz", "results.jsonl.xz"]
+    assert records.read_records(folder / "part" / "results.jsonl") == [{"seed": 1}]

@@ -87,3 +87,22 @@ def test_compare_pairs_runs_and_names_every_quantity_that_differs():
     # An undelayed baseline is another run than the study's PPO of the same seed.
     undelayed = study_record(2, method="none", config={"delay": 1})
     assert records_lib.compare(before, before + [undelayed]) == ["('fast', 'none', 1, 2): only in after"]
+
+
+def test_records_compressed_at_rest_read_back_identical_where_the_plain_file_was(tmp_path):
+    path = tmp_path / "results.jsonl"
+    runs = [{"env": "hopper", "seed": s, "metrics": {"loss": np.linspace(0, 1, 500) * s}} for s in range(3)]
+    records_lib.append_records(path, runs)
+    plain, size = records_lib.read_records(path), path.stat().st_size
+    packed = records_lib.compress(path)
+    assert packed == tmp_path / "results.jsonl.xz" and not path.exists()
+    assert packed.stat().st_size < size / 2 and packed.read_bytes()[:6] == b"\xfd7zXZ\x00"  # xz's magic
+    assert records_lib.stored(path) == packed
+    assert records_lib.read_records(path) == plain == records_lib.read_records(packed)
+    assert records_lib.stored(tmp_path / "none.jsonl") is None
+    with pytest.raises(FileNotFoundError, match="none.jsonl"):
+        records_lib.read_records(tmp_path / "none.jsonl")
+    # appending to compressed records (a committed study resumed) brings them back plain, old lines first
+    records_lib.append_records(path, [{"env": "walker2d", "seed": 9}])
+    assert path.exists() and not packed.exists()
+    assert records_lib.read_records(path) == plain + [{"env": "walker2d", "seed": 9}]
