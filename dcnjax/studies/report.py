@@ -112,8 +112,8 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
                  "and the baseline's own fixes too.\n\n" + tables.results_table(beside + extra)
                  + "\n" + tables.improvement_table(beside + extra, pairs))
     everything = main + extra
-    scored = ("final_return",) + (("last100_return",) if any(np.isfinite(tables.score(r, "last100_return"))
-                                                            for r in everything) else ())
+    has_last100 = any(np.isfinite(tables.score(r, "last100_return")) for r in everything)
+    scored = ("final_return",) + (("last100_return",) if has_last100 else ())
     verdicts = tables.claims_table(everything, control_pairs, scored)
     if verdicts:
         text += ("\n## The seed's claims\n\nEach claim's verdict from the comparisons it rests on: **yes** where "
@@ -144,7 +144,7 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
                 + ("\nP(X > Y) on this score:\n\n"
                    + tables.improvement_table(everything, tables.IMPROVEMENTS + control_pairs, "last100_return")
                    if len(tables.arms(everything)) > 1 else "")
-                if any(np.isfinite(tables.score(r, "last100_return")) for r in everything) else "")
+                if has_last100 else "")
              + (f"\n## Shaping diagnostics\n\n{tables.DIAGNOSTICS_NOTE}\n\n" + diagnostics if shaped else "")
              + (f"\n{footer.strip()}\n" if footer else ""))
     out = Path(out)
