@@ -99,11 +99,14 @@ def _legacy_mismatches(signature: list[list], expected: list[list]) -> list[str]
 
 
 class Checkpointer:
-    """Orbax checkpoints of one run in ``directory``, the newest ``max_to_keep`` kept."""
+    """Orbax checkpoints of one run in ``directory``, the newest ``max_to_keep`` kept;
+    ``read_only``: to read another process's checkpoints (nothing is created, saved or deleted)."""
 
-    def __init__(self, directory: Path | str, *, max_to_keep: int = 2):
-        options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, enable_async_checkpointing=False, create=True)
-        self.directory = Path(directory).absolute()
+    def __init__(self, directory: Path | str, *, max_to_keep: int = 2, read_only: bool = False):
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=None if read_only else max_to_keep, enable_async_checkpointing=False, create=not read_only,
+            read_only=read_only)
+        self.directory, self.read_only = Path(directory).absolute(), read_only
         self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "history", "meta"))
 
     def latest_step(self) -> int | None:
@@ -112,6 +115,8 @@ class Checkpointer:
 
     def save(self, step: int, state: Any, history: dict[str, np.ndarray], meta: dict) -> None:
         """Write a checkpoint at ``step`` and wait until it is complete on disk."""
+        if self.read_only:
+            raise ValueError(f"{self.directory}: a read-only Checkpointer does not save")
         # Orbax stores no zero-size arrays (MJX states have some); the leaf list restores them.
         described = _leaves(state)
         leaves = {name: x for (_, name, _, _), x in zip(described, jax.tree.leaves(state)) if np.size(x)}
@@ -125,6 +130,20 @@ class Checkpointer:
             ),
         )
         self._manager.wait_until_finished()
+
+    def history(self, step: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
+        """``(history, meta)`` of the checkpoint at ``step`` (default: the newest), without the
+        state (so without its template): what a run has done so far.
+
+        Raises:
+          FileNotFoundError: if there is no checkpoint.
+        """
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        restored = self._manager.restore(
+            step, args=ocp.args.Composite(history=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()))
+        return {k: np.asarray(v) for k, v in restored.history.items()}, restored.meta
 
     def restore(self, template: Any, step: int | None = None) -> tuple[Any, dict[str, np.ndarray], dict]:
         """``(state, history, meta)`` of the checkpoint at ``step`` (default: the newest), the

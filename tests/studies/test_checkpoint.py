@@ -131,3 +131,21 @@ def test_checkpoints_with_numbered_leaves_are_still_read(tmp_path):
     with pytest.raises(ValueError, match=re.escape("params/policy/params/hidden_0/kernel: saved shape (32, 32), expected (64, 32)")):
         ckpt.restore(abstract(state(hidden=64)))
     ckpt.close()
+
+
+def test_a_read_only_checkpointer_reads_the_history_and_refuses_to_save(tmp_path):
+    writer = checkpoint.Checkpointer(tmp_path / "run")
+    for step in (1, 2, 3):  # max_to_keep=2: the writer keeps 2 and 3
+        writer.save(step, state(), {"loss": np.full((2, step), float(step))}, {"run": "a"})
+    reader = checkpoint.Checkpointer(tmp_path / "run", read_only=True)
+    history, meta = reader.history()
+    assert meta["step"] == 3 and meta["run"] == "a"
+    np.testing.assert_array_equal(history["loss"], np.full((2, 3), 3.0))
+    np.testing.assert_array_equal(reader.history(2)[0]["loss"], np.full((2, 2), 2.0))
+    with pytest.raises(ValueError, match="read-only"):
+        reader.save(4, state(), HISTORY, {})
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["2", "3"]
+    with pytest.raises(FileNotFoundError):
+        checkpoint.Checkpointer(tmp_path / "empty").history()
+    checkpoint.Checkpointer(tmp_path / "nothing", read_only=True).close()
+    assert not (tmp_path / "nothing").exists()  # a reader creates no folder

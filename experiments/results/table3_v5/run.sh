@@ -7,9 +7,15 @@
 #        bash experiments/results/table3_v5/run.sh --save OUT_ROOT STATE_DIR
 #            packs each unfinished part's state (its records and newest checkpoints) into
 #            STATE_DIR/<part>.tar.gz, to commit under state/ (safe beside the running study)
+#        bash experiments/results/table3_v5/run.sh --status OUT_ROOT
+#            where each part stands: iterations, rate, time left, each arm's last-100 score
+#            (dcnjax.studies.status; reads only, safe beside the running study)
 set -euo pipefail
 PY=${PYTHON:-python}
 HERE=$(cd "$(dirname "$0")" && pwd)
+if [ "${1:-}" = "--status" ]; then
+  exec $PY -m dcnjax.studies.status "${2:?usage: run.sh --status OUT_ROOT}"
+fi
 if [ "${1:-}" = "--save" ]; then
   OUT=${2:?usage: run.sh --save OUT_ROOT STATE_DIR}; DEST=${3:?usage: run.sh --save OUT_ROOT STATE_DIR}
   for dir in "$OUT"/*/; do
