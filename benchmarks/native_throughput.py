@@ -247,9 +247,14 @@ class BarePools(Run):
 class HostSteps(Run):
     """The host side of the trainer's steps: :meth:`~dcnjax.envs.host.HostEnvPool.step` of
     ``seeds`` seeds' ``cfg.num_envs`` envs, one :class:`~dcnjax.envs.native_mujoco.NativeMujocoVector`
-    for all (what each callback runs), ``steps_per_env`` times a call, random actions in [−1, 1]."""
+    for all (what each callback runs), ``steps_per_env`` times a call, random actions in [−1, 1].
+    ``by_seed``: the same envs and actions stepped through the seeds' views of the shared pool,
+    each seed's view sent its actions, then each received and the seeds' steps stacked (what
+    :meth:`~dcnjax.envs.host.HostEnvPool.step` did before it stepped a shared pool whole)."""
 
-    def __init__(self, cfg: config_lib.TrainConfig, seeds: int, steps_per_env: int, threads: int = 0):
+    def __init__(self, cfg: config_lib.TrainConfig, seeds: int, steps_per_env: int, threads: int = 0,
+                 by_seed: bool = False):
+        self.by_seed = by_seed
         self.env = native_mujoco.host_env(cfg.env, cfg.num_envs, delay=cfg.delay, episode_length=cfg.episode_length,
                                           threads=threads)
         _, self.slots = self.env.pool.reset(np.asarray(trainer.seed_keys(range(seeds))))
@@ -259,8 +264,16 @@ class HostSteps(Run):
         self.steps_per_env, self.steps = steps_per_env, seeds * cfg.num_envs * steps_per_env
 
     def call(self) -> None:
+        pool = self.env.pool
         for t in range(self.steps_per_env):
-            self.env.pool.step(self.slots, self.actions[t % ACTION_BANK])
+            actions = self.actions[t % ACTION_BANK]
+            if not self.by_seed:
+                pool.step(self.slots, actions)
+                continue
+            for slot, action in zip(self.slots, actions):
+                pool.env(slot).send(action)
+            steps = [pool.transfer.pack(pool.env(slot).recv()) for slot in self.slots]
+            type(steps[0])(*(np.stack(field) for field in zip(*steps)))
 
     def close(self) -> None:
         self.env.close()
@@ -322,6 +335,7 @@ class Geometry:
     bare_pools: str  # the bare envs in one pool a seed
     bare_one: str  # the same envs in one pool, as the trainer lays them out
     host: str | None = None
+    host_by_seed: str | None = None
     rollout: str | None = None
 
 
@@ -348,10 +362,14 @@ def plan(args: Args, base: config_lib.TrainConfig) -> tuple[dict[str, Callable[[
         cfg, seeds = geometry.cfg, geometry.seeds
         host = f"host steps {cfg.env} (HostEnvPool.step), {count(seeds, 'seed')} × {count(cfg.num_envs, 'env')}"
         rollout = f"rollout only {cfg.env}, {count(seeds, 'seed')} × {count(cfg.num_envs, 'env')} × {cfg.unroll_length} steps"
-        makers[host] = lambda: HostSteps(cfg, seeds, args.iterations * cfg.unroll_length * cfg.unrolls_per_batch,
-                                         args.threads)
+        steps = args.iterations * cfg.unroll_length * cfg.unrolls_per_batch
+        makers[host] = lambda: HostSteps(cfg, seeds, steps, args.threads)
+        host_by_seed = None
+        if seeds > 1:
+            host_by_seed = host.replace("(HostEnvPool.step)", "through the views, seed by seed")
+            makers[host_by_seed] = lambda: HostSteps(cfg, seeds, steps, args.threads, by_seed=True)
         makers[rollout] = lambda: RolloutRun(cfg, seeds, args.iterations, args.threads)
-        return dataclasses.replace(geometry, host=host, rollout=rollout)
+        return dataclasses.replace(geometry, host=host, host_by_seed=host_by_seed, rollout=rollout)
 
     for name in args.pairs:
         mjx, task = pair_of(name)
@@ -409,6 +427,7 @@ def breakdown_table(results: dict[str, dict], geometries: list[Geometry]) -> lis
         ("bare EnvPool physics, one pool, as the trainer's (random actions)", lambda g: ms(g.bare_one, g)),
         ("bare EnvPool physics, one pool a seed", lambda g: ms(g.bare_pools, g)),
         ("host side of the steps (HostEnvPool.step: EnvPool + NativeMujocoVector)", lambda g: ms(g.host, g)),
+        ("host side, seed by seed through the shared pool's views", lambda g: ms(g.host_by_seed, g)),
         ("rollout program (a pure_callback per step + the policy)", lambda g: ms(g.rollout, g)),
         ("whole iteration, PPO", lambda g: ms(g.ppo, g)),
         ("whole iteration, φ_DCN", lambda g: ms(g.dcn, g)),
@@ -416,6 +435,7 @@ def breakdown_table(results: dict[str, dict], geometries: list[Geometry]) -> lis
     parts = [
         ("physics (bare, one pool)", lambda g: ms(g.bare_one, g)),
         ("host wrapper (host side − physics)", lambda g: diff(ms(g.host, g), ms(g.bare_one, g))),
+        ("what stepping the pool whole saves (seed by seed − host side)", lambda g: diff(ms(g.host_by_seed, g), ms(g.host, g))),
         ("callback + policy (rollout − host side)", lambda g: diff(ms(g.rollout, g), ms(g.host, g))),
         ("PPO's update, normalisers, GAE (PPO iteration − rollout)", lambda g: diff(ms(g.ppo, g), ms(g.rollout, g))),
         ("shaping (φ_DCN iteration − PPO iteration)", lambda g: diff(ms(g.dcn, g), ms(g.ppo, g))),

@@ -168,7 +168,10 @@ class SharedVector:
     of 10 envs about three times faster than 10 pools of one env each). A view's ``send`` stores
     its block's actions, and the last seed's sends the whole; the first ``recv`` receives the
     whole, and each view takes its block. Every seed is stepped together: all views send before
-    any receives (as :meth:`HostEnvPool.step` and the host loop do)."""
+    any receives (as :meth:`HostEnvPool.step` and the host loop do). :meth:`send_all` and
+    :meth:`recv_all` step every block at once, without the views (what :class:`HostEnvPool` does
+    when a step's slots are every view in order: the same arrays, without the per-seed slicing and
+    stacking)."""
 
     def __init__(self, env, blocks: int):
         if env.num_envs % blocks:
@@ -185,6 +188,20 @@ class SharedVector:
 
     def block(self, tree, i: int):
         return type(tree)(*(np.asarray(x)[i * self.size:(i + 1) * self.size] for x in tree))
+
+    def send_all(self, actions) -> None:
+        """Start the step of every block with ``actions`` ``(blocks × size, ...)``, block by block."""
+        if self._actions:
+            raise RuntimeError("a shared vector env steps all its seeds at once: some seeds already sent their actions")
+        self.env.send(np.asarray(actions))
+        self._received, self._taken = None, set()
+
+    def recv_all(self):
+        """Finish the step :meth:`send_all` started: every block's step, ``(blocks × size, ...)``."""
+        if self._actions or self._received is not None or self._taken:
+            raise RuntimeError("a shared vector env's step is received once, whole or by its views")
+        self._taken = set(range(self.blocks))
+        return self.env.recv()
 
     class View:
         """Seed ``index``'s block of a :class:`SharedVector`, with a vector env's interface."""
@@ -239,6 +256,7 @@ class HostEnvPool:
         self.envs: list[Any] = []
         self.steps: list[int] = []  # steps each slot's vector env took (each num_envs agent steps)
         self._lock = threading.Lock()
+        self._wholes: dict[tuple[int, ...], SharedVector | None] = {}  # slots → the shared env they all are
 
     def reset(self, key_data) -> tuple[np.ndarray, np.ndarray]:
         """A new slot with a new env for each key (``(..., 2)`` raw keys), seeded by it; returns
@@ -277,25 +295,47 @@ class HostEnvPool:
         self.send(slots, actions)
         return self.recv(slots)
 
+    def whole(self, slots) -> SharedVector | None:
+        """The :class:`SharedVector` whose views, every one and in order, are ``slots`` (flat),
+        which then step as one vector env (one call, no per-seed slicing); else None."""
+        key = tuple(np.asarray(slots).reshape(-1).tolist())
+        if key not in self._wholes:
+            views = [self.env(slot) for slot in key]
+            shared = getattr(views[0], "shared", None) if self.shared and views else None
+            every = shared is not None and len(views) == shared.blocks and all(
+                getattr(v, "shared", None) is shared and v.index == i for i, v in enumerate(views))
+            self._wholes[key] = shared if every else None
+        return self._wholes[key]
+
     def send(self, slots, actions) -> None:
         """Start the step of each slot's envs (:meth:`step`'s first half: the envs run on
         their own threads until :meth:`recv`)."""
         slots, actions = np.asarray(slots), np.asarray(actions)
         flat = actions.reshape((-1,) + actions.shape[slots.ndim:])
+        whole = self.whole(slots)
+        if whole is not None:  # every seed of one shared env, in order: one send
+            whole.send_all(flat.reshape((-1,) + flat.shape[2:]))
+            return
         for slot, action in zip(slots.reshape(-1), flat):  # every env steps at once, on its own threads
             self.env(slot).send(action)
 
     def recv(self, slots):
         """Finish the step :meth:`send` started for ``slots``."""
         slots = np.asarray(slots)
-        steps = [self.transfer.pack(self.env(slot).recv()) for slot in slots.reshape(-1)]
+        whole = self.whole(slots)
+        if whole is not None:  # the shared env's whole step, each field (slots, num_envs, ...)
+            step = self.transfer.pack(whole.recv_all())
+            shipped = type(step)(*(np.asarray(x).reshape(slots.shape + (whole.size,) + np.shape(x)[1:]) for x in step))
+        else:
+            steps = [self.transfer.pack(self.env(slot).recv()) for slot in slots.reshape(-1)]
+            shipped = type(steps[0])(*(np.stack(field).reshape(slots.shape + np.shape(field[0])) for field in zip(*steps)))
         for slot in slots.reshape(-1):
             self.steps[int(slot)] += 1
-        kind = type(steps[0])
-        return kind(*(np.stack(field).reshape(slots.shape + np.shape(field[0])) for field in zip(*steps)))
+        return shipped
 
     def close(self) -> None:
         with self._lock:
+            self._wholes = {}
             for env in self.envs:
                 if env is not None:
                     env.close()

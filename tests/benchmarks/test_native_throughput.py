@@ -5,6 +5,7 @@ side (an MJX MuJoCo program compiles for minutes on a CPU). No timing is asserte
 import math
 import re
 
+import numpy as np
 import pytest
 
 from dcnjax.rl.config import PRESETS, replace
@@ -61,20 +62,26 @@ def test_the_plan_times_every_pair_both_ways_with_its_bare_envs_and_breakdown(be
     assert names.index(rows[0][3]) + 1 == names.index(rows[0][4])  # MJX and EnvPool alternate, pair by pair
     assert reference.seeds == 10 and reference.ppo in makers and reference.bare_one.endswith("1 pool × 10 envs")
     assert reference.bare_pools.endswith("10 pools × 1 env")
-    assert len(geometries) == 4 and all({g.host, g.rollout, g.bare_pools} <= set(makers) for g in geometries)
+    assert len(geometries) == 4 and all({g.host, g.host_by_seed, g.rollout, g.bare_pools} <= set(makers) for g in geometries)
     assert all(g.dcn in makers for g in geometries[:3]) and geometries[3].dcn is None
 
 
 def test_the_bare_and_host_loops_give_finite_positive_rates(bench):
     cfg = replace(TINY, env="Hopper-v5")
     runs = {"bare": bench.BarePools("Hopper-v5", 2, 2, 8), "one": bench.BarePools("Hopper-v5", 4, 1, 8),
-            "host": bench.HostSteps(cfg, 2, 8)}
+            "host": bench.HostSteps(cfg, 2, 8), "by_seed": bench.HostSteps(cfg, 2, 8, by_seed=True)}
+    whole, by_seed = (runs[name].env.pool.envs[0].shared.env for name in ("host", "by_seed"))  # each one pool
     try:
         results = bench.measure(runs, repeats=2, log=lambda *a, **k: None)
     finally:
         for run in runs.values():
             run.close()
-    assert runs["bare"].steps == runs["one"].steps == runs["host"].steps == 2 * 2 * 8
+    assert runs["bare"].steps == runs["one"].steps == runs["host"].steps == runs["by_seed"].steps == 2 * 2 * 8
+    assert runs["host"].env.pool.steps == [8 * 3] * 2  # an untimed call and 2 timed ones
+    # the same envs, the same actions: the two ways of stepping left them in the same state
+    np.testing.assert_array_equal(whole.info["elapsed_step"], by_seed.info["elapsed_step"])
+    np.testing.assert_array_equal(whole.delayed.accumulated, by_seed.delayed.accumulated)
+    np.testing.assert_array_equal(whole.sent, by_seed.sent)
     for r in results.values():
         assert r["compile_s"] is None and r["first_s"] > 0 and r["run_s"] > 0 and math.isfinite(r["steps_per_s"]) and r["steps_per_s"] > 0
 
@@ -86,7 +93,8 @@ def test_a_tiny_run_prints_every_table_and_records_nothing(bench, capsys, tmp_pa
                       record=False, config=TINY)
     results = bench.main(args)
     out = capsys.readouterr().out
-    assert len(results) == 9  # 2 trainers, the reference, 2 rollouts, 2 host loops, 2 bare layouts (one shared)
+    # 2 trainers, the reference, 2 rollouts, 2 host loops and the reference's seed by seed, 2 bare layouts (one shared)
+    assert len(results) == 10
     for r in results.values():
         assert all(math.isfinite(r[k]) and r[k] > 0 for k in ("first_s", "run_s", "steps_per_s"))
     ratio = re.search(r"\| fast \| Hopper-v5 \| none \| [\d,]+ \| [\d,]+ \| \*\*([0-9.]+)\*\* \| ([0-9.]+) \|", out)
@@ -95,6 +103,7 @@ def test_a_tiny_run_prints_every_table_and_records_nothing(bench, capsys, tmp_pa
     assert reference and float(reference.group(1)) > 0
     assert "| ms per iteration | Hopper-v5, 1 seed × 2 envs | Hopper-v5 reference, 2 seeds × 1 env |" in out
     for row in ("bare EnvPool physics, one pool, as the trainer's", "host side of the steps", "rollout program",
+                "host side, seed by seed", "→ what stepping the pool whole saves",
                 "whole iteration, PPO", "→ callback + policy (rollout − host side)", "→ PPO's update"):
         assert f"| {row}" in out
     assert "| rollout only Hopper-v5, 1 seed × 2 envs × 8 steps |" in out

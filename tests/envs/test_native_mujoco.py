@@ -119,26 +119,40 @@ def test_a_pool_is_seeded_by_its_seed_alone():
 
 def test_one_pool_for_every_seed_steps_as_one_pool_a_seed():
     """The trainer's pool holds every seed's envs in one EnvPool pool, a block a seed
-    (dcnjax.envs.host.SharedVector): its steps are those of one pool a seed, bit for bit."""
+    (dcnjax.envs.host.SharedVector): its steps are those of one pool a seed, bit for bit, whether
+    every seed steps at once (the in-program callback: one send and one recv of the whole pool)
+    or the seeds go in halves through their views (the host loop's two halves in flight)."""
     keys = np.array([[0, 3], [0, 4], [0, 5]], np.uint32)
     make = lambda seed: NativeMujocoVector("Hopper-v5", 2, delay=5, seed=seed)
+    make_shared = lambda seeds: NativeMujocoVector("Hopper-v5", 2, delay=5, seed=seeds)
     alone = host_envs.HostEnvPool(make)
-    shared = host_envs.HostEnvPool(lambda seeds: NativeMujocoVector("Hopper-v5", 2, delay=5, seed=seeds), shared=True)
+    shared, halves = (host_envs.HostEnvPool(make_shared, shared=True) for _ in range(2))
     first, slots = alone.reset(keys)
     first_shared, shared_slots = shared.reset(keys)
+    _, half_slots = halves.reset(keys)
     np.testing.assert_array_equal(first_shared, first)
+    # every view in order is the whole pool; a part of it, or another order, goes view by view
+    assert shared.whole(shared_slots) is shared.envs[0].shared
+    assert shared.whole(shared_slots[:2]) is None and shared.whole(shared_slots[::-1]) is None
+    assert alone.whole(slots) is None
     rng, ends = np.random.default_rng(0), 0
     for _ in range(120):
         actions = rng.uniform(-1, 1, (3, 2, 3))
         want, got = alone.step(slots, actions), shared.step(shared_slots, actions)
-        for a, b in zip(got, want):
+        halves.send(half_slots[:1], actions[:1]), halves.send(half_slots[1:], actions[1:])
+        first_half, second_half = halves.recv(half_slots[:1]), halves.recv(half_slots[1:])
+        for a, b, c, d in zip(got, want, first_half, second_half):
             np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(np.concatenate([c, d]), b)
         ends += int(want.episode_over.sum())
-    assert ends >= 5 and shared.steps == alone.steps == [120] * 3
+    assert ends >= 5 and shared.steps == alone.steps == halves.steps == [120] * 3
+    with pytest.raises(RuntimeError, match="received once"):
+        shared.send(shared_slots, np.zeros((3, 2, 3)))
+        shared.recv(shared_slots), shared.envs[0].shared.recv_all()
     with pytest.raises(RuntimeError, match="send every seed's actions"):
         shared.send(shared_slots[:1], np.zeros((1, 2, 3)))
         shared.recv(shared_slots[:1])
-    alone.close(), shared.close()
+    alone.close(), shared.close(), halves.close()
 
 
 def test_actions_in_minus_one_one_are_rescaled_to_the_tasks_bounds():
