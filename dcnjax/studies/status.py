@@ -122,6 +122,8 @@ def describe(folder: Path) -> list[str]:
             continue
         of = f" of {s.total:,} ({100 * s.done / s.total:.1f}%)" if s.total else ""
         left = "" if s.left_s is None else f"; ≈ {_hours(s.left_s)} to go at that rate"
+        if s.total and s.done >= s.total:
+            left = "; finished training"
         lines.append(f"  {name} ({s.runs} runs): iteration {s.done:,}{of}, checkpoint of "
                      f"{s.written:%Y-%m-%d %H:%M} UTC; {_hours(s.run_s)} of training, "
                      f"{s.steps_per_s:,.0f} env steps/s{left}")

@@ -48,6 +48,12 @@ def test_a_program_in_progress_reports_its_iteration_rate_time_left_and_each_arm
     assert lines[2].endswith("mean of 3 seed(s): none 110.0 · dcn 210.0 · none_delay1 1,000.0")
 
 
+def test_a_program_at_its_budget_says_it_finished_training(tmp_path):
+    folder, program = study(tmp_path, steps=(TOTAL_STEPS // BATCH,))
+    line = status.describe(folder)[1]
+    assert "iteration 1,464 of 1,464 (100.0%)" in line and line.endswith("; finished training")
+
+
 def test_reading_leaves_the_folder_as_it_was(tmp_path):
     folder, program = study(tmp_path, steps=(3, DONE))
     (program / "9.orbax-checkpoint-tmp-1").mkdir()  # a checkpoint the running study is still writing
