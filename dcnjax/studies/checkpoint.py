@@ -131,6 +131,14 @@ class Checkpointer:
         )
         self._manager.wait_until_finished()
 
+    def steps(self) -> list[int]:
+        """The steps of every complete checkpoint kept, ascending."""
+        return sorted(self._manager.all_steps())
+
+    def meta(self, step: int) -> dict:
+        """The JSON ``meta`` record of the checkpoint at ``step``."""
+        return self._manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+
     def history(self, step: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
         """``(history, meta)`` of the checkpoint at ``step`` (default: the newest), without the
         state (so without its template): what a run has done so far.
@@ -156,7 +164,7 @@ class Checkpointer:
         step = self.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
-        meta = self._manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+        meta = self.meta(step)
         expected = _leaves(template)
         if "leaves" in meta:
             problems = _mismatches([[p, s, d] for p, _, s, d in meta["leaves"]], [[p, s, d] for p, _, s, d in expected])

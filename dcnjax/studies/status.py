@@ -5,8 +5,9 @@
 For each compiled program of a study (``checkpoints/<program>/``), from its newest *complete*
 checkpoint (:meth:`dcnjax.studies.checkpoint.Checkpointer.history`, no state, so no template and
 no compiling): the iterations done of the budget's, when that checkpoint was written, the seconds
-of training so far (earlier sessions' included) and the env steps per second they give, the time
-left at that rate, and, per arm, the mean over seeds of the training score at that iteration
+of training so far (earlier sessions' included) and the env steps per second they give, the rate
+between the two newest checkpoints (of training seconds, so a resume between them counts no
+downtime) and the time left at it, and, per arm, the mean over seeds of the training score at that iteration
 (``recent_return``, the mean true return of the last 100 training episodes: the φ_GCN reference's
 score). A study with a ``table.md`` is done; one with a ``study.json`` and no checkpoint has not
 started training. It reads what the study writes and never writes, so it is safe beside a running
@@ -44,17 +45,30 @@ class ProgramStatus:
     run_s: float  # seconds of training so far, every session's
     env_steps: float  # env steps so far, every run's together
     scores: dict[str, float]  # per arm, the mean over its seeds of SCORE at the newest iteration
+    previous: tuple[int, float] | None = None  # the checkpoint before the newest: its step and run_s
 
     @property
     def steps_per_s(self) -> float:
+        """Env steps per second of training so far, every session's."""
         return self.env_steps / self.run_s if self.run_s > 0 else float("nan")
 
     @property
+    def recent_steps_per_s(self) -> float | None:
+        """Env steps per second between the two newest checkpoints (of training time, so a
+        resume between them does not count its downtime); None with one checkpoint."""
+        if self.previous is None or self.run_s <= self.previous[1] or self.done <= self.previous[0]:
+            return None
+        steps = self.env_steps * (self.done - self.previous[0]) / self.done
+        return steps / (self.run_s - self.previous[1])
+
+    @property
     def left_s(self) -> float | None:
-        """Seconds of training left at the mean rate so far (None without a budget)."""
+        """Seconds of training left at the newest rate (between the two newest checkpoints, else
+        the mean so far); None without a budget."""
         if self.total is None or self.done == 0:
             return None
-        return max(self.total - self.done, 0) * self.run_s / self.done
+        rate = self.recent_steps_per_s or self.steps_per_s
+        return max(self.total - self.done, 0) * (self.env_steps / self.done) / rate
 
 
 def arms_of(program: str, runs: int) -> list[str] | None:
@@ -72,6 +86,8 @@ def program_status(directory: Path, total_steps: int | None) -> ProgramStatus | 
         if step is None:
             return None
         history, meta = checkpointer.history(step)
+        earlier = [s for s in checkpointer.steps() if s < step]
+        before = checkpointer.meta(earlier[-1]) if earlier else None
     finally:
         checkpointer.close()
     env_steps = np.asarray(history["env_steps"], np.float64)[:, -1]
@@ -86,8 +102,9 @@ def program_status(directory: Path, total_steps: int | None) -> ProgramStatus | 
             scores = {arm: float(np.nanmean(row)) if np.isfinite(row).any() else float("nan")
                       for arm, row in zip(arms, final)}
     written = datetime.datetime.fromtimestamp((directory / str(step)).stat().st_mtime, datetime.timezone.utc)
+    previous = None if before is None else (int(before["step"]), float(before.get("run_s", 0.0)))
     return ProgramStatus(directory.name, runs, done, total, written, float(meta.get("run_s", 0.0)),
-                         float(env_steps.sum()), scores)
+                         float(env_steps.sum()), scores, previous)
 
 
 def total_steps_of(study: dict) -> int | None:
@@ -121,12 +138,14 @@ def describe(folder: Path) -> list[str]:
             lines.append(f"  {name}: no complete checkpoint yet")
             continue
         of = f" of {s.total:,} ({100 * s.done / s.total:.1f}%)" if s.total else ""
-        left = "" if s.left_s is None else f"; ≈ {_hours(s.left_s)} to go at that rate"
+        recent = s.recent_steps_per_s
+        rate = f"{s.steps_per_s:,.0f} env steps/s" + (
+            "" if recent is None else f", {recent:,.0f} over iterations {s.previous[0]:,}–{s.done:,}")
+        left = "" if s.left_s is None else f"; ≈ {_hours(s.left_s)} to go at the {'latter' if recent else 'same'} rate"
         if s.total and s.done >= s.total:
             left = "; finished training"
         lines.append(f"  {name} ({s.runs} runs): iteration {s.done:,}{of}, checkpoint of "
-                     f"{s.written:%Y-%m-%d %H:%M} UTC; {_hours(s.run_s)} of training, "
-                     f"{s.steps_per_s:,.0f} env steps/s{left}")
+                     f"{s.written:%Y-%m-%d %H:%M} UTC; {_hours(s.run_s)} of training, {rate}{left}")
         if s.scores:
             seeds = s.runs // len(s.scores)
             shown = " · ".join(f"{arm} {score:,.1f}" for arm, score in s.scores.items())

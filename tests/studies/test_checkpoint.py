@@ -142,6 +142,7 @@ def test_a_read_only_checkpointer_reads_the_history_and_refuses_to_save(tmp_path
     assert meta["step"] == 3 and meta["run"] == "a"
     np.testing.assert_array_equal(history["loss"], np.full((2, 3), 3.0))
     np.testing.assert_array_equal(reader.history(2)[0]["loss"], np.full((2, 2), 2.0))
+    assert reader.steps() == [2, 3] and reader.meta(2)["step"] == 2
     with pytest.raises(ValueError, match="read-only"):
         reader.save(4, state(), HISTORY, {})
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["2", "3"]

@@ -14,8 +14,10 @@ SEEDS, DONE, BATCH, TOTAL_STEPS, RUN_S = 3, 6, 2048, 3_000_000, 1_800.0
 KEYS = [("Hopper-v5", "none", 20), ("Hopper-v5", "dcn", 20), ("Hopper-v5", "none", 1)]
 
 
-def study(root, *, steps=(DONE,), runs=SEEDS * len(KEYS), name=None, scores=None):
-    """A study folder like the mujoco study's: its study.json and one program's checkpoints."""
+def study(root, *, steps=(DONE,), runs=SEEDS * len(KEYS), name=None, scores=None, run_s=None):
+    """A study folder like the mujoco study's: its study.json and one program's checkpoints
+    (``run_s``: each step's training seconds; default RUN_S · step / DONE)."""
+    run_s = run_s or {step: RUN_S * step / DONE for step in steps}
     folder = root / "part"
     folder.mkdir()
     (folder / "study.json").write_text(json.dumps({"flags": {"config": {"total_steps": TOTAL_STEPS}}, "seeds": [0]}))
@@ -25,26 +27,29 @@ def study(root, *, steps=(DONE,), runs=SEEDS * len(KEYS), name=None, scores=None
         env_steps = np.tile(BATCH * np.arange(1, step + 1, dtype=np.float32), (runs, 1))
         recent = np.zeros((runs, step), np.float32) if scores is None else np.repeat(scores[:, None], step, 1)
         history = {"env_steps": env_steps, "recent_return": recent, "iteration": env_steps / BATCH - 1}
-        checkpointer.save(step, {"w": np.ones(2, np.float32)}, history, {"program": program.name, "run_s": RUN_S * step / DONE})
+        checkpointer.save(step, {"w": np.ones(2, np.float32)}, history, {"program": program.name, "run_s": run_s[step]})
     checkpointer.close()
     return folder, program
 
 
 def test_a_program_in_progress_reports_its_iteration_rate_time_left_and_each_arms_score(tmp_path):
     scores = np.array([100.0, 110.0, 120.0, 200.0, 220.0, np.nan, 900.0, 1000.0, 1100.0], np.float32)
-    folder, program = study(tmp_path, steps=(3, DONE), scores=scores)
+    # the last 3 iterations took 300 s of the 1,800: faster than the first 3 (a faster commit, say)
+    folder, program = study(tmp_path, steps=(3, DONE), scores=scores, run_s={3: RUN_S - 300.0, DONE: RUN_S})
     s = status.program_status(program, TOTAL_STEPS)
     total = TOTAL_STEPS // BATCH  # 1,464 iterations
-    assert (s.runs, s.done, s.total) == (9, DONE, total)
+    assert (s.runs, s.done, s.total, s.previous) == (9, DONE, total, (3, RUN_S - 300.0))
     assert s.steps_per_s == pytest.approx(9 * DONE * BATCH / RUN_S)
-    assert s.left_s == pytest.approx((total - DONE) * RUN_S / DONE)
+    recent = 9 * 3 * BATCH / 300.0
+    assert s.recent_steps_per_s == pytest.approx(recent)
+    assert s.left_s == pytest.approx((total - DONE) * 9 * BATCH / recent)  # at the newest rate
     # arm-major blocks of the seeds, a NaN seed (no episode yet) left out of its arm's mean
     assert s.scores == pytest.approx({"none": 110.0, "dcn": 210.0, "none_delay1": 1000.0})
     lines = status.describe(folder)
     assert lines[0] == f"{folder}: in progress"
     assert f"iteration {DONE} of {total:,} ({100 * DONE / total:.1f}%)" in lines[1]
-    assert f"{9 * DONE * BATCH / RUN_S:,.0f} env steps/s" in lines[1]
-    assert f"≈ {(total - DONE) * RUN_S / DONE / 3600:.1f} h to go" in lines[1]
+    assert f"{9 * DONE * BATCH / RUN_S:,.0f} env steps/s, {recent:,.0f} over iterations 3–{DONE}" in lines[1]
+    assert f"≈ {(total - DONE) * 9 * BATCH / recent / 3600:.1f} h to go at the latter rate" in lines[1]
     assert lines[2].endswith("mean of 3 seed(s): none 110.0 · dcn 210.0 · none_delay1 1,000.0")
 
 
@@ -68,6 +73,14 @@ def test_a_program_whose_runs_do_not_split_among_its_arms_shows_no_scores(tmp_pa
     assert status.arms_of(program.name, 4) is None
     assert status.program_status(program, TOTAL_STEPS).scores == {}
     assert len(status.describe(folder)) == 2
+
+
+def test_with_one_checkpoint_the_time_left_is_at_the_mean_rate(tmp_path):
+    folder, program = study(tmp_path)
+    s = status.program_status(program, TOTAL_STEPS)
+    assert s.previous is None and s.recent_steps_per_s is None
+    assert s.left_s == pytest.approx((TOTAL_STEPS // BATCH - DONE) * RUN_S / DONE)
+    assert "over iterations" not in status.describe(folder)[1] and "at the same rate" in status.describe(folder)[1]
 
 
 def test_without_a_budget_there_is_no_total_and_no_time_left(tmp_path):
