@@ -131,6 +131,13 @@ class Checkpointer:
         )
         self._manager.wait_until_finished()
 
+    def _step(self, step: int | None) -> int:
+        """``step``, or the newest complete checkpoint's; ``FileNotFoundError`` if there is none."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        return step
+
     def steps(self) -> list[int]:
         """The steps of every complete checkpoint kept, ascending."""
         return sorted(self._manager.all_steps())
@@ -146,9 +153,7 @@ class Checkpointer:
         Raises:
           FileNotFoundError: if there is no checkpoint.
         """
-        step = self.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        step = self._step(step)
         restored = self._manager.restore(
             step, args=ocp.args.Composite(history=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()))
         return {k: np.asarray(v) for k, v in restored.history.items()}, restored.meta
@@ -161,9 +166,7 @@ class Checkpointer:
           FileNotFoundError: if there is no checkpoint.
           ValueError: if the checkpoint's state does not match ``template``.
         """
-        step = self.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        step = self._step(step)
         meta = self.meta(step)
         expected = _leaves(template)
         if "leaves" in meta:

@@ -7,9 +7,9 @@ checkpoint (:meth:`dcnjax.studies.checkpoint.Checkpointer.history`, no state, so
 no compiling): the iterations done of the budget's, when that checkpoint was written, the seconds
 of training so far (earlier sessions' included) and the env steps per second they give, the rate
 between the two newest checkpoints (of training seconds, so a resume between them counts no
-downtime) and the time left at it, and, per arm, the mean over seeds of the training score at that iteration
-(``recent_return``, the mean true return of the last 100 training episodes: the φ_GCN reference's
-score). A study with a ``table.md`` is done; one with a ``study.json`` and no checkpoint has not
+downtime) and the time left at it, and, per arm, the mean over seeds of the training score at
+that iteration (``recent_return``, the mean true return of the last 100 training episodes: the
+φ_GCN reference's score). A study with a ``table.md`` is done; one with a ``study.json`` and no checkpoint has not
 started training. It reads what the study writes and never writes, so it is safe beside a running
 study, and a long study started with ``--no-progress`` (a quiet log) can still be followed.
 
@@ -75,7 +75,7 @@ def arms_of(program: str, runs: int) -> list[str] | None:
     """The arm names of ``program`` (``Hopper-v5-none+dcn_delay1`` → ``["none", "dcn_delay1"]``)
     if its ``runs`` split evenly among them, else None."""
     arms = program.rsplit("-", 1)[-1].split("+")
-    return arms if arms and runs % len(arms) == 0 else None
+    return arms if runs % len(arms) == 0 else None
 
 
 def program_status(directory: Path, total_steps: int | None) -> ProgramStatus | None:
