@@ -3,7 +3,8 @@
 # a table.md (in OUT_ROOT or committed beside this script) is done, one with checkpoints is resumed
 # (--resume), any other is started. A part not yet in OUT_ROOT whose state is committed
 # (state/<part>.tar.gz beside this script) starts from it.
-# Usage: bash experiments/results/table3_v5/run.sh OUT_ROOT [PART ...]   (default: every part, in order)
+# Usage: [JOBS=2] bash experiments/results/table3_v5/run.sh OUT_ROOT [PART ...]   (default: every part,
+#            in order, JOBS at a time: 1 unless set)
 #        bash experiments/results/table3_v5/run.sh --save OUT_ROOT STATE_DIR
 #            packs each unfinished part's state (its records and newest checkpoints) into
 #            STATE_DIR/<part>.tar.gz, to commit under state/ (safe beside the running study)
@@ -52,13 +53,35 @@ ORDER=(hopper_reference_main hopper_reference_constant hopper_reference_lambda1
        halfcheetah_reference_main halfcheetah_reference_constant halfcheetah_reference_lambda1
        hopper_ours_main hopper_ours_constant)
 [ $# -gt 0 ] && ORDER=("$@")
-for part in "${ORDER[@]}"; do
-  dir="$OUT/$part"
-  if [ -f "$dir/table.md" ] || [ -f "$HERE/$part/table.md" ]; then echo "$part: done"; continue; fi
+# JOBS parts at a time, in ORDER (default 1: one after another). Two 10-run parts side by side step
+# 1.76x the env steps/s of one alone on these 2 cores (2026-12-24; README): a part's program is bound
+# by its 2,048 sequential callbacks a batch and leaves a core idle. Each part holds a lock
+# (OUT_ROOT/<part>.lock, flock) while it runs, so no part is ever run twice at once.
+JOBS=${JOBS:-1}
+run_part() {
+  local part=$1 dir="$OUT/$1" resume=""
+  if [ -f "$dir/table.md" ] || [ -f "$HERE/$part/table.md" ]; then echo "$part: done"; return 0; fi
+  exec 9> "$OUT/$part.lock"
+  if ! flock -n 9; then echo "$part: already running (its lock is held), skipped"; return 0; fi
   if [ ! -d "$dir" ] && [ -f "$HERE/state/$part.tar.gz" ]; then
     $PY -m dcnjax.studies.archive unpack "$HERE/state/$part.tar.gz" "$OUT" > /dev/null
   fi
-  resume=""; [ -d "$dir/checkpoints" ] && resume="--resume"
+  [ -d "$dir/checkpoints" ] && resume="--resume"
   echo "$part: $(date -u +%H:%M) ${resume:-start}"
   $PY $STUDY ${PARTS[$part]} --out "$dir" $resume >> "$OUT/$part.log" 2>&1
+}
+mkdir -p "$OUT"
+for part in "${ORDER[@]}"; do
+  [ -n "${PARTS[$part]+x}" ] || { echo "unknown part $part; parts: ${ORDER[*]}" >&2; exit 2; }
 done
+if [ "$JOBS" -le 1 ]; then
+  for part in "${ORDER[@]}"; do run_part "$part"; done
+  exit 0
+fi
+for part in "${ORDER[@]}"; do
+  while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n || { echo "a part failed; starting no more" >&2; wait; exit 1; }; done
+  run_part "$part" &
+done
+status=0
+while [ "$(jobs -rp | wc -l)" -gt 0 ]; do wait -n || status=1; done
+exit $status

@@ -1,0 +1,104 @@
+"""experiments/results/table3_v5/run.sh, the driver of issue 41's study: its parts run in order,
+JOBS at a time, never one twice at once (a lock), finished ones skipped, unknown ones refused.
+A stand-in for Python records what each study command would have run; nothing trains."""
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).parents[2] / "experiments" / "results" / "table3_v5" / "run.sh"
+PARTS = ["walker2d_reference_main", "walker2d_reference_constant", "walker2d_reference_lambda1"]
+
+pytestmark = pytest.mark.skipif(shutil.which("flock") is None or sys.platform != "linux", reason="needs flock (util-linux)")
+
+
+@pytest.fixture
+def driver(tmp_path):
+    """run.sh copied alone into a folder (no committed state or tables beside it), and a fake
+    PYTHON that logs each study's start and end (its --out) to events.log and sleeps a little."""
+    here = tmp_path / "table3_v5"
+    here.mkdir()
+    shutil.copy(SCRIPT, here / "run.sh")
+    events = tmp_path / "events.log"
+    fake = tmp_path / "python"
+    fake.write_text(textwrap.dedent(f"""\
+        #!{sys.executable}
+        import sys, time
+        args = sys.argv[1:]
+        part = args[args.index("--out") + 1].rsplit("/", 1)[-1]
+        with open({str(events)!r}, "a") as f:
+            f.write(f"start {{part}} {{'--resume' in args}}\\n")
+        time.sleep(0.6)
+        with open({str(events)!r}, "a") as f:
+            f.write(f"end {{part}}\\n")
+        """))
+    fake.chmod(0o755)
+
+    def run(*parts, jobs=None):
+        env = {**os.environ, "PYTHON": str(fake)}
+        if jobs is not None:
+            env["JOBS"] = str(jobs)
+        out = subprocess.run(["bash", str(here / "run.sh"), str(tmp_path / "out"), *parts], env=env,
+                             capture_output=True, text=True, timeout=60)
+        lines = events.read_text().splitlines() if events.exists() else []
+        events.unlink(missing_ok=True)
+        return out, lines
+
+    return run, tmp_path / "out"
+
+
+def most_at_once(lines):
+    running, most = 0, 0
+    for line in lines:
+        running += 1 if line.startswith("start") else -1
+        most = max(most, running)
+    return most
+
+
+def test_one_part_after_another_by_default(driver):
+    run, _ = driver
+    out, lines = run(*PARTS)
+    assert out.returncode == 0, out.stderr
+    assert lines == [e for p in PARTS for e in (f"start {p} False", f"end {p}")]
+
+
+def test_jobs_parts_at_a_time_in_order(driver):
+    run, _ = driver
+    out, lines = run(*PARTS, jobs=2)
+    assert out.returncode == 0, out.stderr
+    starts = [line.split()[1] for line in lines if line.startswith("start")]
+    # the first two start together (in either order, as their processes come up), the third when one ends
+    assert set(starts[:2]) == set(PARTS[:2]) and starts[2] == PARTS[2]
+    assert lines.index(f"start {PARTS[2]} False") > min(lines.index(f"end {p}") for p in PARTS[:2])
+    assert most_at_once(lines) == 2 and len(lines) == 6
+
+
+def test_a_running_part_is_skipped_and_a_finished_one_done(driver):
+    run, out_root = driver
+    out_root.mkdir()
+    (out_root / PARTS[1]).mkdir()
+    (out_root / PARTS[1] / "table.md").write_text("done")
+    (out_root / PARTS[2] / "checkpoints").mkdir(parents=True)  # an unfinished part resumes
+    lock = out_root / f"{PARTS[0]}.lock"
+    holder = subprocess.Popen(["flock", str(lock), "sleep", "30"])  # another driver running that part
+    try:
+        while not subprocess.run(["flock", "-n", str(lock), "true"]).returncode:  # until it holds the lock
+            time.sleep(0.05)
+        out, lines = run(*PARTS)
+    finally:
+        holder.kill()
+    assert out.returncode == 0, out.stderr
+    assert f"{PARTS[0]}: already running" in out.stdout and f"{PARTS[1]}: done" in out.stdout
+    assert lines == [f"start {PARTS[2]} True", f"end {PARTS[2]}"]
+
+
+def test_an_unknown_part_is_refused_before_any_runs(driver):
+    run, _ = driver
+    out, lines = run(PARTS[0], "walker2d_reference_typo")
+    assert out.returncode == 2 and "unknown part walker2d_reference_typo" in out.stderr and lines == []
