@@ -68,6 +68,15 @@ def test_one_part_after_another_by_default(driver):
     assert lines == [e for p in PARTS for e in (f"start {p} False", f"end {p}")]
 
 
+def test_a_failed_part_stops_the_driver(driver, tmp_path):
+    run, out_root = driver
+    fake = tmp_path / "python"
+    fake.write_text(fake.read_text() + "sys.exit(3 if part == %r else 0)\n" % PARTS[0])
+    out, lines = run(*PARTS)
+    assert out.returncode == 1 and "a part failed; starting no more" in out.stderr
+    assert lines == [f"start {PARTS[0]} False", f"end {PARTS[0]}"]
+
+
 def test_jobs_parts_at_a_time_in_order(driver):
     run, _ = driver
     out, lines = run(*PARTS, jobs=2)
@@ -102,3 +111,4 @@ def test_an_unknown_part_is_refused_before_any_runs(driver):
     run, _ = driver
     out, lines = run(PARTS[0], "walker2d_reference_typo")
     assert out.returncode == 2 and "unknown part walker2d_reference_typo" in out.stderr and lines == []
+    assert "parts: hopper_reference_main hopper_reference_constant" in out.stderr  # the valid ones

@@ -52,6 +52,7 @@ ORDER=(hopper_reference_main hopper_reference_constant hopper_reference_lambda1
        walker2d_reference_main walker2d_reference_constant walker2d_reference_lambda1
        halfcheetah_reference_main halfcheetah_reference_constant halfcheetah_reference_lambda1
        hopper_ours_main hopper_ours_constant)
+PARTS_IN_ORDER=("${ORDER[@]}")
 [ $# -gt 0 ] && ORDER=("$@")
 # JOBS parts at a time, in ORDER (default 1: one after another). Two 10-run parts side by side step
 # 1.76x the env steps/s of one alone on these 2 cores (2026-12-24; README): a part's program is bound
@@ -72,13 +73,9 @@ run_part() {
 }
 mkdir -p "$OUT"
 for part in "${ORDER[@]}"; do
-  [ -n "${PARTS[$part]+x}" ] || { echo "unknown part $part; parts: ${ORDER[*]}" >&2; exit 2; }
+  [ -n "${PARTS[$part]+x}" ] || { echo "unknown part $part; parts: ${PARTS_IN_ORDER[*]}" >&2; exit 2; }
 done
-if [ "$JOBS" -le 1 ]; then
-  for part in "${ORDER[@]}"; do run_part "$part"; done
-  exit 0
-fi
-for part in "${ORDER[@]}"; do
+for part in "${ORDER[@]}"; do  # each part in the background, at most JOBS at once
   while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n || { echo "a part failed; starting no more" >&2; wait; exit 1; }; done
   run_part "$part" &
 done
