@@ -35,7 +35,8 @@ class Args:
     out: Path
     """Where the report goes (table.md, curves.png, diagnostics.png); may be one of the inputs."""
     ablations: tuple[Path, ...] = ()
-    """Runs of other settings, tabled apart, each against the main run of its env and method."""
+    """Runs of other settings, tabled apart, each against the main run of its env and method
+    (a main input's own controls and variants, --constant-phi and --ppo-gae-lambdas, are too)."""
     title: str = "Delayed-reward MuJoCo: return of the final policy"
     """The report's title."""
     published: Literal["seed_table3", "cleanrl_ppo", "none"] = "seed_table3"
@@ -98,8 +99,10 @@ def parts_table(parts: list[tuple[Path, list[dict]]]) -> str:
 
 def main(args: Args) -> None:
     main_parts, ablation_parts = read_inputs(args.inputs), read_inputs(args.ablations)
-    main_runs = [r for _, runs in main_parts for r in runs]
-    ablation_runs = [r for _, runs in ablation_parts for r in runs]
+    # A main part's controls and variants trained beside its methods (--constant-phi,
+    # --ppo-gae-lambdas) are tabled with the ablations.
+    main_runs, beside = records.split_variants([r for _, runs in main_parts for r in runs])
+    ablation_runs = beside + [r for _, runs in ablation_parts for r in runs]
     check_unique(main_runs + ablation_runs)
     commands = list(dict.fromkeys(r["command"] for r in main_runs + ablation_runs))
     header = (f"Merged by `{provenance.command_line()}` from {len(main_parts) + len(ablation_parts)} part(s); "

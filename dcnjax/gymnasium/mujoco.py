@@ -171,8 +171,8 @@ class Policy(NamedTuple):
 
 
 def load_policies(study_dir: Path, env_names: tuple[str, ...] | None = None) -> list[Policy]:
-    """Every run of the study in ``study_dir`` (of ``env_names``, default all), in the study's order,
-    seeds within: its config and final policy (each program's template rebuilt as
+    """Every run of the study in ``study_dir`` (of ``env_names``, default all; its controls and
+    variants, ``--constant-phi`` and ``--ppo-gae-lambdas``, left out), in the study's order, seeds within: its config and final policy (each program's template rebuilt as
     :func:`dcnjax.studies.mujoco.main` built it, its newest checkpoint restored into it; nothing is
     compiled) and its recorded final return. A one-line error for a folder without a study, or
     a run without its record or whose checkpoint is missing or short of the final iteration."""
@@ -192,17 +192,19 @@ def load_policies(study_dir: Path, env_names: tuple[str, ...] | None = None) -> 
             if step is None or step < template.num_iterations:
                 raise fail(f"{name}: {'no checkpoint' if step is None else f'the checkpoint is at iteration {step}'} "
                            f"of {template.num_iterations}; finish the study with --resume first")
-            state, _, _ = run.checkpointer.restore(run.template())
+            state, _, _ = run.checkpointer.restore(run.template(), absent=("arm/",))  # the arm is unread here
         finally:
             run.close()
         for i, key in enumerate(keys):  # the program's rows: run-major, seeds within
+            if study.variant_of(key):  # a control or variant trained beside the methods: not carried over
+                continue
             for j, seed in enumerate(seeds):
                 record = recorded.get((*key, seed))
                 if record is None:
                     raise fail(f"{study.run_label(key, args.config.delay)} seed {seed}: no record in {results}")
                 row = i * len(seeds) + j
                 params, normalizer = jax.tree.map(lambda x: x[row], (state.params, state.normalizer))
-                out.append(Policy(*key, seed, configs[key], params, normalizer, run.trainer.actor,
+                out.append(Policy(*key[:3], seed, configs[key], params, normalizer, run.trainer.actor,
                                   float(record["final_return"])))
     return out
 

@@ -1,7 +1,8 @@
 """Runs of different methods in one compiled program: the settings a run takes as data.
 
 A study's arms of one environment — plain PPO, φ_GCN, φ_DCN, plain PPO on the undelayed
-reward, φ_DCN with another advantage mix — differ in a few settings only. Their programs are
+reward or with another GAE λ, φ_DCN with another advantage mix or a constant Φ — differ in a
+few settings only. Their programs are
 otherwise the same, and at the ``paper`` preset (16 envs a run) each is latency-bound: an
 iteration's hundreds of small physics and SGD kernels take about as long for 40 runs as for
 one. So a study trains such arms side by side, vmapped with the seeds, in one program built
@@ -16,7 +17,13 @@ from their shared :func:`template`; each run reads its own :class:`Arm`:
 - ``delta``: the advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ) (and 1 − δ beside it, rounded
   from the Python float, so that a run's own program and a shared one weigh A_Φ alike);
 - ``undelayed``: learn from the per-step reward instead of the delayed one the template's env
-  pays (a delay-1 run in a delayed program).
+  pays (a delay-1 run in a delayed program);
+- ``constant_potential``: shape with a constant Φ (``shaping.potential_control="constant"``, the
+  negative control of a shaping method: the mean of its network's Φ at every state,
+  :func:`dcnjax.rl.trainer.controlled_potential`);
+- ``gae_lambda``: the λ of the GAE advantages A the run's PPO learns from (a plain-PPO run of
+  another λ, say λ = 1, the textbook fix for a delayed reward). Shaping runs of one program share
+  their λ (their labels and A_Φ read the template's); only plain-PPO runs may differ in it.
 
 :func:`groups` partitions a study's configs into such programs; configs that differ in any
 other setting (the budget, the graph, μ, the network) get programs of their own.
@@ -45,6 +52,8 @@ class Arm:
     delta: jax.Array  # float32: the advantage mix δ (1 for plain PPO)
     shaped_weight: jax.Array  # float32: 1 − δ, rounded once from the Python float (dcnjax.rl.advantages.mix_advantages)
     undelayed: jax.Array  # bool: learn from the per-step reward, not the env's delayed one
+    constant_potential: jax.Array  # bool: a constant Φ (shaping.potential_control="constant")
+    gae_lambda: jax.Array  # float32: the λ of the run's GAE advantages
 
 
 def arm_of(config: TrainConfig, template: TrainConfig | None = None) -> Arm:
@@ -58,6 +67,8 @@ def arm_of(config: TrainConfig, template: TrainConfig | None = None) -> Arm:
         delta=jnp.asarray(delta, jnp.float32),
         shaped_weight=jnp.asarray(1.0 - delta, jnp.float32),
         undelayed=jnp.asarray(config.delay == 1 and template.delay != 1),
+        constant_potential=jnp.asarray(shaping is not None and shaping.potential_control == "constant"),
+        gae_lambda=jnp.asarray(config.gae_lambda, jnp.float32),
     )
 
 
@@ -74,30 +85,42 @@ def operators(configs: Sequence[TrainConfig]) -> tuple[str, ...]:
 
 def _shared(config: TrainConfig) -> dict:
     """Every setting of ``config`` but those an :class:`Arm` carries (method, δ, an
-    undelayed reward): what all configs of one program agree on."""
+    undelayed reward, a constant Φ, and a plain-PPO run's GAE λ): what all configs of one
+    program agree on."""
     settings = dataclasses.asdict(config)
     del settings["delay"], settings["shaping"]
-    if config.shaping is not None:
-        settings["shaping"] = dataclasses.replace(config.shaping, operator="dcn", delta=0.0)
+    if config.shaping is None:
+        del settings["gae_lambda"]
+    else:
+        control = "none" if config.shaping.potential_control == "constant" else config.shaping.potential_control
+        settings["shaping"] = dataclasses.replace(config.shaping, operator="dcn", delta=0.0, potential_control=control)
     return settings
 
 
 def template(configs: Sequence[TrainConfig]) -> TrainConfig:
     """The config one program of ``configs`` is built from: their shaping settings (operator
-    and δ of the first shaping run; each run's own come from its :class:`Arm`) and their delay
-    (the delayed one, if some runs are undelayed). ``ValueError`` if they cannot share one:
-    if they differ in any other setting, or in the delay beyond some runs' being undelayed."""
+    and δ of the first shaping run; each run's own come from its :class:`Arm`; the potential
+    control ``"constant"`` if some run's is, and then each run's arm says whether its Φ is
+    constant, :func:`dcnjax.rl.trainer.constant_by_arm`), its GAE λ (the shaping runs', which
+    they share), and their delay (the delayed one, if some runs are undelayed). ``ValueError`` if they cannot share one: if they differ in any other
+    setting, or in the delay beyond some runs' being undelayed."""
     configs = list(configs)
     if not configs:
         raise ValueError("a program needs at least one config")
     shared = [_shared(c) for c in configs]
     shapings = [s.pop("shaping") for s in shared if "shaping" in s]
+    lambdas = {s.pop("gae_lambda") for s in shared if "gae_lambda" in s}
     delays = {c.delay for c in configs} - {1}
-    if any(s != shared[0] for s in shared) or any(s != shapings[0] for s in shapings) or len(delays) > 1:
-        raise ValueError("these configs differ in more than method, δ and an undelayed reward: "
-                         "they need programs of their own")
+    if any(s != shared[0] for s in shared) or any(s != shapings[0] for s in shapings) or len(lambdas) > 1 \
+            or len(delays) > 1:
+        raise ValueError("these configs differ in more than method, δ, a constant Φ, plain PPO's GAE λ and an "
+                         "undelayed reward: they need programs of their own")
     shaping: ShapingConfig | None = next((c.shaping for c in configs if c.shaping is not None), None)
-    return dataclasses.replace(configs[0], shaping=shaping, delay=delays.pop() if delays else 1)
+    if any(c.shaping is not None and c.shaping.potential_control == "constant" for c in configs):
+        # A program holding a constant-Φ run: each run's arm says whether its Φ is constant.
+        shaping = dataclasses.replace(shaping, potential_control="constant")
+    return dataclasses.replace(configs[0], shaping=shaping, delay=delays.pop() if delays else 1,
+                               **({"gae_lambda": lambdas.pop()} if lambdas else {}))
 
 
 def groups(configs: Mapping[Hashable, TrainConfig]) -> list[list[Hashable]]:

@@ -275,13 +275,32 @@ def new_shaping_state(shaping: shaping_lib.ShapingConfig, k_graph: jax.Array, k_
     )
 
 
-def controlled_potential(shaping: shaping_lib.ShapingConfig, state: ShapingState, node_phi: jax.Array) -> jax.Array:
-    """Φ as it shapes: the DCN's, or a negative control of it (``potential_control``)."""
+def controlled_potential(shaping: shaping_lib.ShapingConfig, state: ShapingState, node_phi: jax.Array,
+                         constant: jax.Array | bool | None = None) -> jax.Array:
+    """Φ as it shapes: the DCN's, or a negative control of it (``potential_control``).
+    ``constant``: whether Φ is constant, where not the config but the run's arm says
+    (:func:`constant_by_arm`); default: the config's ``potential_control == "constant"``."""
     if shaping.potential_control == "shuffled":
         return node_phi[state.phi_permutation]
-    if shaping.potential_control == "constant":
-        return jnp.full_like(node_phi, jnp.mean(node_phi))
-    return node_phi
+    if constant is None:
+        constant = shaping.potential_control == "constant"
+    return constant_if(constant, node_phi, jnp.mean(node_phi))
+
+
+def constant_by_arm(shaping: shaping_lib.ShapingConfig, arm: arms_lib.Arm) -> jax.Array | bool:
+    """Whether a run shapes with a constant Φ: its arm's say (``constant_potential``) in a program
+    whose config allows one (``potential_control="constant"``: the run's own config, or the
+    template of a shared program holding such a run, :func:`dcnjax.rl.arms.template`), else a
+    static no, so that a program without one compiles as it did before arms carried it."""
+    return arm.constant_potential if shaping.potential_control == "constant" else False
+
+
+def constant_if(constant, phi: jax.Array, level: jax.Array) -> jax.Array:
+    """``level`` everywhere in place of ``phi`` where ``constant`` (a Python bool, or a traced
+    one: a shared program's run), else ``phi`` unchanged."""
+    if isinstance(constant, bool):
+        return jnp.full_like(phi, level) if constant else phi
+    return jnp.where(constant, jnp.full_like(phi, level), phi)
 
 
 def shaping_statistics(shaping: shaping_lib.ShapingConfig, graph, node_phi, nodes, parts, pr) -> Metrics:
@@ -556,7 +575,8 @@ def make_trainer(
         with jax.named_scope("potentials"):
             graph = state.graph
             node_phi = controlled_potential(
-                shaping, state, shaping_lib.node_potentials(state.params, graph, shaping, operator=(operator, pr))
+                shaping, state, shaping_lib.node_potentials(state.params, graph, shaping, operator=(operator, pr)),
+                constant_by_arm(shaping, arm),
             )
             nodes, next_nodes = graph_lib.assign_nodes(graph, s), graph_lib.assign_nodes(graph, s_next)
             phi, phi_next = node_phi[nodes], node_phi[next_nodes]
@@ -602,11 +622,8 @@ def make_trainer(
                 return jax.nn.softmax(logits, axis=-1)[:, 1].reshape(h.shape[:-1])
 
             own_phi, own_next = potential_of(x), potential_of(x_next)
-            if shaping.potential_control == "constant":
-                level = jnp.mean(own_phi)
-                phi, phi_next = jnp.full_like(own_phi, level), jnp.full_like(own_next, level)
-            else:
-                phi, phi_next = own_phi, own_next
+            constant, level = constant_by_arm(shaping, arm), jnp.mean(own_phi)  # a constant Φ's level
+            phi, phi_next = constant_if(constant, own_phi, level), constant_if(constant, own_next, level)
             F = shaping.scale * shaping_lib.shaping_reward(phi, phi_next, config.gamma, traj.terminated > 0)
         state = state.replace(graph=buffer, params=dcn_params, opt_state=opt_state)
         ok = {
@@ -673,7 +690,9 @@ def make_trainer(
         with jax.named_scope("advantages"):
             v, v_shaped = values(ts.params, normalizer, traj.obs)
             v_next, v_shaped_next = values(ts.params, normalizer, traj.next_obs)
-            advantages, targets = gae_of(reward, v, v_next, traj, config.gae_lambda)
+            # The run's own λ (its arm's: a plain-PPO run of a shared program may have another);
+            # shaping runs share the template's, which their labels and A_Φ read.
+            advantages, targets = gae_of(reward, v, v_next, traj, ts.arm.gae_lambda)
         stats = {name: jnp.zeros(()) for name in LEARN_METRICS}
         if shaping is None:
             shaped_targets = targets

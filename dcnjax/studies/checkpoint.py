@@ -158,9 +158,14 @@ class Checkpointer:
             step, args=ocp.args.Composite(history=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()))
         return {k: np.asarray(v) for k, v in restored.history.items()}, restored.meta
 
-    def restore(self, template: Any, step: int | None = None) -> tuple[Any, dict[str, np.ndarray], dict]:
+    def restore(self, template: Any, step: int | None = None, *,
+                absent: tuple[str, ...] = ()) -> tuple[Any, dict[str, np.ndarray], dict]:
         """``(state, history, meta)`` of the checkpoint at ``step`` (default: the newest), the
         state in the structure of ``template`` (arrays or ``jax.ShapeDtypeStruct``s).
+
+        ``absent``: path prefixes (``arm/``) of the template's leaves that the checkpoint may
+        lack, settings added to the state since it was written: they come back as zeros, for
+        the caller to set (a run's arm, which its flags give again on resume).
 
         Raises:
           FileNotFoundError: if there is no checkpoint.
@@ -170,8 +175,11 @@ class Checkpointer:
         meta = self.meta(step)
         expected = _leaves(template)
         if "leaves" in meta:
-            problems = _mismatches([[p, s, d] for p, _, s, d in meta["leaves"]], [[p, s, d] for p, _, s, d in expected])
-            names = [name for _, name, _, _ in expected]
+            saved = {p for p, _, _, _ in meta["leaves"]}
+            missing = {p for p, _, _, _ in expected if p not in saved and p.startswith(absent)} if absent else set()
+            problems = _mismatches([[p, s, d] for p, _, s, d in meta["leaves"]],
+                                   [[p, s, d] for p, _, s, d in expected if p not in missing])
+            names = [None if p in missing else name for p, name, _, _ in expected]
         else:  # written before leaves were named by path
             problems = _legacy_mismatches(meta["signature"], expected)
             names = [_legacy_key(i) for i in range(len(expected))]
@@ -183,13 +191,14 @@ class Checkpointer:
                 f"(another configuration); refusing to resume from it: {shown}{more}"
             )
         leaves, treedef = jax.tree.flatten(template)
-        abstract = {name: jax.ShapeDtypeStruct(np.shape(x), x.dtype) for name, x in zip(names, leaves) if np.size(x)}
+        kept = lambda name, x: name is not None and np.size(x)
+        abstract = {name: jax.ShapeDtypeStruct(np.shape(x), x.dtype) for name, x in zip(names, leaves) if kept(name, x)}
         restored = self._manager.restore(
             step,
             args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), history=ocp.args.StandardRestore()),
         )
         state = jax.tree.unflatten(treedef, [
-            restored.state[name] if np.size(x) else jnp.zeros(np.shape(x), x.dtype) for name, x in zip(names, leaves)
+            restored.state[name] if kept(name, x) else jnp.zeros(np.shape(x), x.dtype) for name, x in zip(names, leaves)
         ])
         history = {k: np.asarray(v) for k, v in restored.history.items()}
         return state, history, meta

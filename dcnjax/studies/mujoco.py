@@ -1,6 +1,7 @@
 """The delayed-reward study behind ``experiments/mujoco_delayed.py``: every (env, method) of a
-list (and, with ``undelayed_ppo``, plain PPO on the undelayed reward), all seeds in vmapped
-programs, resumable, written to one folder.
+list (and, with ``undelayed_ppo``, plain PPO on the undelayed reward; with ``constant_phi``, the
+constant-Φ control of shaping methods; with ``ppo_gae_lambdas``, plain PPO of other GAE λ), all
+seeds in vmapped programs, resumable, written to one folder.
 
 :func:`main` validates every run's config, prepares (or, with ``resume``, checks) the output
 folder, groups the runs into programs (one per (env, method); with ``share_programs``, each
@@ -32,8 +33,12 @@ from dcnjax.rl.config import PRESETS, Method, TrainConfig, from_json, replace
 from dcnjax.studies import compilation, provenance, published, records as records_lib, report, runs, tables
 from dcnjax.studies.cli import FLAT, fail
 
-#: A run of the study: (env, method, delay).
-RunKey = tuple[str, str, int]
+#: A run of the study: (env, method, delay, variant); the variant is "" for a method as the flags
+#: set it, else the setting its control or variant changes (:data:`CONSTANT_PHI`, ``gae_lambda=1.0``).
+RunKey = tuple[str, str, int, str]
+
+#: The variant of a shaping method whose Φ is constant (its negative control, ``--constant-phi``).
+CONSTANT_PHI = "shaping.potential_control=constant"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,8 +56,17 @@ class StudyArgs:
     undelayed_ppo: bool = False
     """Also train plain PPO on the undelayed reward (delay 1): how much of the delay's damage
     shaping recovers (the table's recovery share)."""
+    constant_phi: tuple[Method, ...] = ()
+    """Also train these shaping methods (of --methods) with a constant Φ
+    (shaping.potential-control constant): the negative control a gain of theirs must beat,
+    tabled as an ablation; with --share-programs in their method's program."""
+    ppo_gae_lambdas: tuple[float, ...] = ()
+    """Also train plain PPO with each of these GAE λ (1.0: the textbook fix for a delayed reward,
+    which a shaping gain in credit assignment must beat), tabled as ablations; with
+    --share-programs in the env's program."""
     share_programs: bool = False
-    """Train an env's runs that differ only in method, δ or an undelayed reward side by side in
+    """Train an env's runs that differ only in method, δ, a constant Φ, plain PPO's GAE λ or an
+    undelayed reward side by side in
     one vmapped program (dcnjax.rl.arms), for a GPU; off: one program per (env, method), for a CPU,
     where MJX slows down per env beyond about a hundred envs a program (docs/training.md)."""
     preset: str = "cpu"
@@ -82,26 +96,53 @@ class StudyArgs:
         flags = {k: v for k, v in dataclasses.asdict(self).items() if k not in ignored}
         return json.loads(json.dumps(flags))
 
-    def run_config(self, env: str, method: Method, delay: int | None = None) -> TrainConfig:
-        """The config of one run of the study (``delay``: another than the study's)."""
-        return replace(self.config, env=env, method=method, **({} if delay is None else {"delay": delay}))
+    def run_config(self, env: str, method: Method, delay: int | None = None, variant: str = "") -> TrainConfig:
+        """The config of one run of the study (``delay``: another than the study's; ``variant``:
+        a :data:`RunKey`'s)."""
+        changes = {} if delay is None else {"delay": delay}
+        if variant == CONSTANT_PHI:
+            changes["shaping"] = {"potential_control": "constant"}
+        elif variant:
+            name, value = variant.split("=")
+            changes[name] = float(value)
+        return replace(self.config, env=env, method=method, **changes)
 
     def run_keys(self) -> list[RunKey]:
-        """The study's runs: each env's methods at the study's delay, then its undelayed PPO."""
+        """The study's runs: each env's methods at the study's delay, then its undelayed PPO, its
+        constant-Φ controls and its PPO of other GAE λ."""
         delay = self.config.delay
-        extra = [("none", 1)] if self.undelayed_ppo else []
-        return [(e, m, d) for e in self.envs for m, d in [(m, delay) for m in self.methods] + extra]
+        extra = [("none", 1, "")] if self.undelayed_ppo else []
+        extra += [(m, delay, CONSTANT_PHI) for m in self.constant_phi]
+        extra += [("none", delay, f"gae_lambda={lam!r}") for lam in self.ppo_gae_lambdas]
+        return [(e, *run) for e in self.envs for run in [(m, delay, "") for m in self.methods] + extra]
 
 
-def run_label(key: RunKey, delay: int) -> str:
-    """A run's name in the progress bar and the log: ``hopper/φ_DCN``, ``hopper/PPO · delay=1``."""
-    env, method, run_delay = key
-    return f"{env}/{tables.METHOD_NAMES[method]}" + ("" if run_delay == delay else f"{tables.ARM_SEPARATOR}delay={run_delay}")
+def variant_of(key: tuple) -> str:
+    """A run key's variant ("" for a key of three, (env, method, delay))."""
+    return key[3] if len(key) > 3 else ""
 
 
-def program_name(keys: list[RunKey], delay: int) -> str:
-    """A shared program's name (its checkpoint folder): ``hopper-none+gcn+dcn+none_delay1``."""
-    return keys[0][0] + "-" + "+".join(m + ("" if d == delay else f"_delay{d}") for _, m, d in keys)
+def run_label(key: tuple, delay: int) -> str:
+    """A run's name in the progress bar and the log: ``hopper/φ_DCN``, ``hopper/PPO · delay=1``,
+    ``hopper/φ_DCN · shaping.potential_control=constant``."""
+    env, method, run_delay = key[:3]
+    changed = ([] if run_delay == delay else [f"delay={run_delay}"]) + ([variant_of(key)] if variant_of(key) else [])
+    return f"{env}/{tables.METHOD_NAMES[method]}" + (tables.ARM_SEPARATOR + ", ".join(changed) if changed else "")
+
+
+#: How a variant shows in a program's name (its checkpoint folder).
+VARIANT_NAMES = {CONSTANT_PHI: "constant"}
+
+
+def program_name(keys: list[tuple], delay: int) -> str:
+    """A shared program's name (its checkpoint folder): ``hopper-none+gcn+dcn+none_delay1``, a
+    variant appended (``dcn_constant``, ``none_gae_lambda1.0``)."""
+    def name(key):
+        _, m, d = key[:3]
+        variant = variant_of(key)
+        return (m + ("" if d == delay else f"_delay{d}")
+                + (f"_{VARIANT_NAMES.get(variant, variant.replace('=', ''))}" if variant else ""))
+    return keys[0][0] + "-" + "+".join(name(k) for k in keys)
 
 
 #: Shaping diagnostics shown in the progress bar (the last iteration's, of one seed), by label.
@@ -171,8 +212,10 @@ def run_seeds(cfg: TrainConfig, run: runs.ResumableRun, programs: dict, tracker:
                      "program_bytes": max(p.memory_bytes for p in programs.values())}
 
 
-def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict, provenance_info: dict) -> list[dict]:
-    """One JSON record per seed of a finished run: identity, final return (the last
+def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict, provenance_info: dict,
+                variant: str = "") -> list[dict]:
+    """One JSON record per seed of a finished run: identity (with its ``variant``, a
+    :data:`RunKey`'s, where it has one), final return (the last
     evaluation) and training-episode return, diagnostics, the evaluations and training
     curves, every metric, timings (of the whole program, which ``timing["program"]`` names when
     runs of several methods shared it), the config and where it ran."""
@@ -183,6 +226,7 @@ def run_records(cfg: TrainConfig, seeds: list[int], metrics: dict, timing: dict,
         evaluated = tables.evaluations(per_seed, cfg)
         batch.append({
             "env": cfg.env, "method": cfg.method, "seed": seed, "budget": cfg.total_steps,
+            **({"variant": variant} if variant else {}),
             "final_return": evaluated["eval_returns"][-1] if evaluated["eval_returns"] else float("nan"),
             "final_train_return": tables.final_train_return(per_seed["true_return_sum"], per_seed["episodes"]),
             "last100_return": float(per_seed["recent_return"][-1]),
@@ -223,11 +267,13 @@ def prepare_out(args, seeds: list[int], name: str = "mujoco_delayed") -> Path:
 
 def changed_flags(saved: dict, now: dict) -> list[str]:
     """The flags (flattened, ``config.gamma``) in which a study's ``now`` differs from ``saved``
-    (its ``study.json``). A config field that ``saved`` lacks, one added since the study was
-    written, differs only where ``now`` sets it otherwise than the field's default: the default
-    is what the code that wrote the study did."""
+    (its ``study.json``). A flag or config field that ``saved`` lacks, one added since the study
+    was written, differs only where ``now`` sets it otherwise than its default: the default is
+    what the code that wrote the study did."""
     before, after = records_lib.flatten(saved), records_lib.flatten(now)
-    defaults = records_lib.flatten(json.loads(json.dumps({"config": dataclasses.asdict(TrainConfig())})))
+    flags = {f.name: f.default for f in dataclasses.fields(StudyArgs) if f.default is not dataclasses.MISSING}
+    defaults = records_lib.flatten(json.loads(json.dumps({**flags, "config": dataclasses.asdict(TrainConfig())},
+                                                         default=str)))
     missing = object()
     return sorted(k for k in set(before) | set(after)
                   if before.get(k, missing) != after.get(k, missing)
@@ -292,10 +338,28 @@ def check_flags(args: StudyArgs) -> dict[RunKey, TrainConfig]:
                 raise fail(str(e)) from None
     if args.undelayed_ppo and args.config.delay == 1:
         raise fail("--undelayed-ppo adds plain PPO at delay 1, which --delay 1 already trains: drop one of them")
+    check_variant_flags(args)
     try:
         return {key: args.run_config(*key) for key in args.run_keys()}
     except ValueError as e:
         raise fail(str(e)) from None
+
+
+def check_variant_flags(args: StudyArgs) -> None:
+    """``--constant-phi`` and ``--ppo-gae-lambdas``: one-line errors for a method that is not a
+    shaping method of ``--methods``, a λ outside (0, 1] or the study's own, or a repeat."""
+    for name, values in (("constant-phi", args.constant_phi), ("ppo-gae-lambdas", args.ppo_gae_lambdas)):
+        if len(set(values)) < len(values):
+            raise fail(f"--{name} lists a value twice: {' '.join(map(str, values))}")
+    for method in args.constant_phi:
+        if method == "none" or method not in args.methods:
+            raise fail(f"--constant-phi {method}: the constant-Φ control is of a shaping method of --methods "
+                       f"({', '.join(m for m in args.methods if m != 'none') or 'none given'})")
+    for lam in args.ppo_gae_lambdas:
+        if not 0.0 < lam <= 1.0:
+            raise fail(f"--ppo-gae-lambdas {lam:g}: a GAE λ is in (0, 1]")
+        if lam == args.config.gae_lambda and "none" in args.methods:
+            raise fail(f"--ppo-gae-lambdas {lam:g} is the study's own --gae-lambda, which --methods none already trains")
 
 
 def programs_of(args: StudyArgs, configs: dict[RunKey, TrainConfig]) -> list[list[RunKey]]:
@@ -311,8 +375,9 @@ def write_summary(out: Path, args: StudyArgs, seeds: list[int], records: list[di
     cfg = args.config
     # The seed's Table 3 (delay 20 MuJoCo) beside ours, where every env is one of its tasks.
     beside = "seed_table3" if cfg.delay > 1 and set(args.envs) <= set(published.SEED_TABLE3) else None
+    main_runs, variants = records_lib.split_variants(records)
     report.write(
-        out, records, title=f"Delayed-reward MuJoCo (delay {cfg.delay}): return of the final policy",
+        out, main_runs, ablations=variants, title=f"Delayed-reward MuJoCo (delay {cfg.delay}): return of the final policy",
         header=f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
         f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \n" + final_return_note(cfg),
         published=beside,
@@ -337,7 +402,7 @@ def main(args: StudyArgs) -> Path:
     command = provenance.command_line()
     print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
     records = records_lib.read_records(out / "results.jsonl") if records_lib.stored(out / "results.jsonl") else []
-    finished = {records_lib.run_key(r)[:3] for r in records}
+    finished = {records_lib.run_key(r)[:4] for r in records}
     todo = {key: cfg for key, cfg in configs.items() if key not in finished}
     if finished:
         print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")
@@ -382,7 +447,7 @@ def main(args: StudyArgs) -> Path:
             batch = []
             for i, key in enumerate(keys):  # the program's rows: run-major, seeds within
                 rows = {k: v[i * len(seeds):(i + 1) * len(seeds)] for k, v in metrics.items()}
-                batch += run_records(todo[key], seeds, rows, timing, {"command": command, **info})
+                batch += run_records(todo[key], seeds, rows, timing, {"command": command, **info}, variant_of(key))
             if not np.isfinite([r["final_train_return"] for r in batch]).all():
                 print(f"warning: {label}: some seed finished no training episode; raise --total-steps or lower --episode-length")
             records_lib.append_records(out / "results.jsonl", batch)

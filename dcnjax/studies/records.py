@@ -119,10 +119,17 @@ def _quantities(record: dict) -> dict[str, np.ndarray]:
     return out
 
 
-def run_key(record: dict) -> tuple[str, str, int, int]:
-    """What names a study's run and seed: (env, method, delay, seed); the delay tells an
-    undelayed PPO baseline from the study's PPO."""
-    return record["env"], record["method"], record["config"]["delay"], record["seed"]
+def run_key(record: dict) -> tuple[str, str, int, str, int]:
+    """What names a study's run and seed: (env, method, delay, variant, seed); the delay tells an
+    undelayed PPO baseline from the study's PPO, the variant ("" for none) a control or variant
+    trained beside the study's methods (``dcnjax.studies.mujoco.RunKey``)."""
+    return record["env"], record["method"], record["config"]["delay"], record.get("variant", ""), record["seed"]
+
+
+def split_variants(records: list[dict]) -> tuple[list[dict], list[dict]]:
+    """``records`` as (the study's methods, the controls and variants trained beside them): the
+    records with a ``variant`` (:func:`run_key`) go in the second, to be tabled as ablations."""
+    return [r for r in records if not r.get("variant")], [r for r in records if r.get("variant")]
 
 
 def compare(before: list[dict], after: list[dict], rtol: float = 0.0) -> list[str]:
@@ -130,12 +137,13 @@ def compare(before: list[dict], after: list[dict], rtol: float = 0.0) -> list[st
     none): records paired by :func:`run_key`; the final return, the diagnostics and every
     per-iteration metric (timings aside) compared exactly, or to ``rtol``; NaNs equal NaNs."""
     a, b = {run_key(r): r for r in before}, {run_key(r): r for r in after}
-    problems = [f"{k}: only in {'before' if k in a else 'after'}" for k in sorted(set(a) ^ set(b))]
+    shown = lambda k: str(k[:3] + k[4:] if k[3] == "" else k)  # (env, method, delay[, variant], seed)
+    problems = [f"{shown(k)}: only in {'before' if k in a else 'after'}" for k in sorted(set(a) ^ set(b))]
     for k in sorted(set(a) & set(b)):
         qa, qb = _quantities(a[k]), _quantities(b[k])
         for name in sorted(set(qa) | set(qb)):
             if name not in qa or name not in qb:
-                problems.append(f"{k} {name}: only in {'before' if name in qa else 'after'}")
+                problems.append(f"{shown(k)} {name}: only in {'before' if name in qa else 'after'}")
             elif qa[name].shape != qb[name].shape or not np.allclose(qa[name], qb[name], rtol=rtol, atol=0, equal_nan=True):
-                problems.append(f"{k} {name}: differs")
+                problems.append(f"{shown(k)} {name}: differs")
     return problems

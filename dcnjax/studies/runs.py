@@ -121,7 +121,10 @@ class ResumableRun:
         init, run = programs["init"].executable, programs["run"].executable
         total = self.trainer.num_iterations
         if self.checkpointer.latest_step() is not None:
-            state, history, saved = self.checkpointer.restore(self.template())
+            # The runs' arms are their settings, given again by the caller: a checkpoint written
+            # before a setting joined the Arm resumes with it.
+            state, history, saved = self.checkpointer.restore(self.template(), absent=("arm/",))
+            state = state.replace(arm=self.arms)
             done, run_s = saved["step"], saved.get("run_s", 0.0)
             if self.restart is not None and done < total:
                 state = self.restart(state)

@@ -187,3 +187,27 @@ def test_bad_inputs_are_refused_in_one_line(tmp_path):
 def test_a_single_study_keeps_plain_method_names():
     runs = [run("hopper", m, s, float(s)) for m in ("none", "dcn") for s in range(3)]
     assert {r["arm"] for r in tables.label_arms(runs)} == {"PPO", "φ_DCN"}
+
+
+def test_controls_trained_beside_the_methods_are_tabled_as_ablations(tmp_path):
+    """A part whose controls were trained in its own folder (--constant-phi, --ppo-gae-lambdas:
+    records with a ``variant``) merges to the same tables as the controls given as --ablations."""
+    write_parts(tmp_path)
+    apart = tmp_path / "apart"
+    merge(tmp_path, tmp_path / "hopper", "--ablations", tmp_path / "constant", tmp_path / "lambda1", "--out", apart)
+    together = tmp_path / "together"
+    together.mkdir()
+    variants = {"constant": "shaping.potential_control=constant", "lambda1": "gae_lambda=1.0"}
+    runs = records_lib.read_records(tmp_path / "hopper" / "results.jsonl")
+    for folder, variant in variants.items():
+        runs += [{**r, "variant": variant} for r in records_lib.read_records(tmp_path / folder / "results.jsonl")]
+    records_lib.append_records(together / "results.jsonl", runs)
+    merge(tmp_path, together, "--out", tmp_path / "merged")
+    section = lambda text, start, end: text[text.index(start):text.index(end)]
+    a, b = (out.joinpath("table.md").read_text() for out in (apart, tmp_path / "merged"))
+    for start, end in (("## Ablations", "## The seed's claims"), ("## The seed's claims", "## The delay gap"),
+                       ("## The delay gap", "## Area under")):
+        assert section(a, start, end) == section(b, start, end)
+    assert "P(φ_DCN > φ_DCN · shaping.potential_control=constant)" in section(b, "## The seed's claims", "## The delay gap")
+    # The controls are not main arms: the main table has no column of theirs.
+    assert "## Ablations" in b and section(b, "# ", "## Probability").count("gae_lambda") == 0

@@ -65,3 +65,32 @@ def test_plain_ppo_joins_the_first_program_it_fits(study):
     assert arms.groups({"mu": mu, **study}) == [["mu", "ppo", "ppo_undelayed"], ["gcn", "dcn"]]
     with pytest.raises(ValueError, match="at least one"):
         arms.template([])
+
+
+def test_a_constant_phi_control_and_ppo_of_another_lambda_join_the_program(study):
+    """The constant-Φ control of a shaping method and plain PPO of another GAE λ differ from the
+    study's runs only in what their Arm carries; a shaping run of another λ, or a shuffled Φ
+    (a permutation the program holds), still needs a program of its own."""
+    constant = replace(study["dcn"], shaping={"potential_control": "constant"})
+    lambda1 = replace(study["ppo"], gae_lambda=1.0)
+    configs = {**study, "constant": constant, "lambda1": lambda1}
+    assert arms.groups(configs) == [list(configs)]
+    template = arms.template(list(configs.values()))
+    assert template.gae_lambda == 0.95
+    # The first shaping run's settings, its potential control "constant": each arm then says.
+    assert template.shaping == replace(study["gcn"], shaping={"potential_control": "constant"}).shaping
+    # The template's λ is the shaping runs' even when a PPO of another λ comes first.
+    assert arms.template([lambda1, study["dcn"]]).gae_lambda == 0.95
+    assert arms.template([lambda1, study["ppo"]]).gae_lambda == 1.0  # plain PPO alone: the first's
+    got = {k: (bool(arms.arm_of(c, template).constant_potential), float(arms.arm_of(c, template).gae_lambda))
+           for k, c in configs.items()}
+    lam = float(np.float32(0.95))
+    assert got == {"ppo": (False, lam), "gcn": (False, lam), "dcn": (False, lam), "ppo_undelayed": (False, lam),
+                   "constant": (True, lam), "lambda1": (False, 1.0)}
+    assert bool(arms.arm_of(constant).constant_potential)  # in its own program too
+    shuffled = replace(study["dcn"], shaping={"potential_control": "shuffled"})
+    dcn_lambda1 = replace(study["dcn"], gae_lambda=1.0)
+    assert arms.groups({**configs, "shuffled": shuffled, "dcn_lambda1": dcn_lambda1}) == [
+        list(configs), ["shuffled"], ["dcn_lambda1"]]
+    with pytest.raises(ValueError, match="programs of their own"):
+        arms.template([study["dcn"], dcn_lambda1])

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from dcnjax.rl import trainer
+from dcnjax.rl import arms, trainer
 from dcnjax.rl.config import preset, replace
 from dcnjax.shaping import ALPHA_SOURCES, ShapingConfig, reference_recipe
 
@@ -81,3 +81,25 @@ def test_constant_potential_and_time_limits_as_terminations(runs):
     np.testing.assert_allclose(m["shaping_advantage_share"][:, learning], 0.0, atol=1e-5)
     # negative control: the real potential's share is not 0
     assert np.all(runs["dcn"][1]["shaping_advantage_share"][:, learning] > 1e-4)
+
+
+def test_the_recipe_its_constant_control_and_ppo_with_lambda_1_share_one_program(runs):
+    """Issue 41's reference block in one program: φ_DCN-ref, its constant-Φ control (the
+    Monte-Carlo mix with a constant Φ) and plain PPO with GAE λ = 1, each run reading its Arm,
+    train as each does in its own program (the fixture's, and a λ = 1 PPO's here)."""
+    (cfg, dcn), (constant_cfg, constant) = runs["dcn"], runs["constant"]
+    lambda1 = replace(cfg, method="none", gae_lambda=1.0)
+    _, own_lambda1 = jax.jit(jax.vmap(trainer.make_train(lambda1)))(trainer.seed_keys([0, 1]))
+    configs = [cfg, constant_cfg, lambda1]
+    assert arms.groups(dict(enumerate(configs))) == [[0, 1, 2]]
+    template = arms.template(configs)
+    shared = trainer.make_train(template, operators=arms.operators(configs))
+    rows = arms.stack([arms.arm_of(c, template) for c in configs for _ in (0, 1)])
+    _, m = jax.jit(jax.vmap(shared))(trainer.seed_keys([0, 1] * 3), rows)
+    for i, own in enumerate([dcn, constant, {k: np.asarray(v) for k, v in own_lambda1.items()}]):
+        for name in trainer.METRIC_NAMES:
+            np.testing.assert_allclose(np.asarray(m[name])[2 * i:2 * i + 2], own[name], rtol=1e-4, atol=1e-5,
+                                       err_msg=f"{configs[i].method} {i} {name}")
+    # Negative controls: the three arms learn differently.
+    assert not np.allclose(dcn["shaping_advantage_share"], constant["shaping_advantage_share"])
+    assert not np.allclose(np.asarray(m["value_loss"])[4:], np.asarray(m["value_loss"])[:2])

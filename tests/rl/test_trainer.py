@@ -165,12 +165,14 @@ def test_first_update_starts_from_ratio_one(fast_config):
     np.testing.assert_allclose(m["approx_kl"], 0.0, atol=1e-6)
 
 
-def test_four_methods_in_one_program_train_as_each_in_its_own(fast_config):
-    """dcnjax.rl.arms: plain PPO, φ_GCN, φ_DCN and undelayed PPO vmapped in one program (built from
-    their template, each run reading its Arm) train as each does in its own program; PPO runs
-    report no shaping, and the arms really differ (negative controls)."""
+def test_six_arms_in_one_program_train_as_each_in_its_own(fast_config):
+    """dcnjax.rl.arms: plain PPO, φ_GCN, φ_DCN, undelayed PPO, φ_DCN's constant-Φ control and PPO
+    with GAE λ = 1 vmapped in one program (built from their template, each run reading its Arm)
+    train as each does in its own program; PPO runs report no shaping, and the arms really
+    differ (negative controls)."""
     configs = [fast_config.with_method("none"), fast_config.with_method("gcn"), fast_config,
-               replace(fast_config, method="none", delay=1)]
+               replace(fast_config, method="none", delay=1), replace(fast_config, shaping={"potential_control": "constant"}),
+               replace(fast_config, method="none", gae_lambda=1.0)]
     template = arms.template(configs)
     assert template.delay == fast_config.delay and template.shaping == configs[1].shaping  # the first shaping run's
     shared = trainer.make_train(template, operators=arms.operators(configs))
@@ -185,8 +187,13 @@ def test_four_methods_in_one_program_train_as_each_in_its_own(fast_config):
         leaves_close(row(state.params, i)["policy"], own_state.params["policy"], rtol=1e-4, atol=1e-6)
         leaves_close(row(state.params, i)["value"], own_state.params["value"], rtol=1e-4, atol=1e-6)
     assert np.all(metrics["skipped_updates"] == 0)
-    assert np.abs(metrics["shaping_std"][1:3]).max() > 0 and np.all(metrics["shaping_std"][[0, 3]] == 0)
+    assert np.abs(metrics["shaping_std"][1:3]).max() > 0 and np.all(metrics["shaping_std"][[0, 3, 5]] == 0)
     kernel = lambda i: state.params["policy"]["params"]["hidden_0"]["kernel"][i]
     assert not np.allclose(kernel(0), kernel(3), atol=1e-6)  # the undelayed reward changed the update
     assert not np.allclose(kernel(1), kernel(2), atol=1e-6)  # so did the operator
+    assert not np.allclose(kernel(0), kernel(5), atol=1e-6)  # and λ
+    # The constant control shapes with one Φ at every node (the mean of its own network's), φ_DCN with its own.
+    node_phi = np.asarray(state.shaping.node_phi)
+    assert np.ptp(node_phi[4]) == 0 and np.ptp(node_phi[2]) > 1e-4
+    assert not np.allclose(kernel(2), kernel(4), atol=1e-6)
     assert not np.allclose(metrics["reward_mean"][0], metrics["reward_mean"][3])

@@ -91,6 +91,34 @@ def test_a_structure_mismatch_names_the_missing_and_the_extra_leaves(tmp_path):
     ckpt.close()
 
 
+def test_leaves_added_since_a_checkpoint_restore_as_zeros_where_allowed(tmp_path):
+    """``absent``: leaves under the given path prefixes that an older checkpoint lacks (a setting
+    added to the state since) come back as zeros; any other difference is still refused."""
+    ckpt = checkpoint.Checkpointer(tmp_path)
+    old = state()
+    ckpt.save(1, old, HISTORY, {})
+    newer = {**state(), "arm": {"shaped": jnp.ones(3, bool), "gae_lambda": jnp.full(3, 0.95)}}
+    del old  # the checkpoint's arm lacked gae_lambda, and had no arm at all
+    with pytest.raises(ValueError, match="arm/gae_lambda: not in the checkpoint"):
+        ckpt.restore(abstract(newer))  # refused unless allowed
+    restored, history, _ = ckpt.restore(abstract(newer), absent=("arm/",))
+    np.testing.assert_array_equal(restored["arm"]["gae_lambda"], np.zeros(3, np.float32))
+    np.testing.assert_array_equal(restored["arm"]["shaped"], np.zeros(3, bool))
+    np.testing.assert_array_equal(restored["params"]["policy"]["params"]["hidden_0"]["kernel"], np.ones((32, 32)))
+    np.testing.assert_array_equal(history["loss"], HISTORY["loss"])
+    # Negative controls: a missing leaf outside the prefix, and a mismatch inside it, are refused.
+    elsewhere = {**newer, "params": {"value": {"bias": jnp.zeros(1)}, **newer["params"]}}
+    with pytest.raises(ValueError, match="params/value/bias: not in the checkpoint"):
+        ckpt.restore(abstract(elsewhere), absent=("arm/",))
+    ckpt.save(2, newer, HISTORY, {})
+    wrong = {**newer, "arm": {"shaped": jnp.ones(3, bool), "gae_lambda": jnp.full(4, 0.95)}}
+    with pytest.raises(ValueError, match="arm/gae_lambda: saved shape"):
+        ckpt.restore(abstract(wrong), absent=("arm/",))
+    again, _, _ = ckpt.restore(abstract(newer), absent=("arm/",))  # present leaves are restored, not zeroed
+    np.testing.assert_array_equal(again["arm"]["gae_lambda"], np.full(3, 0.95, np.float32))
+    ckpt.close()
+
+
 def test_many_mismatches_are_summarised(tmp_path):
     ckpt = checkpoint.Checkpointer(tmp_path)
     ckpt.save(1, {f"w{i}": jnp.zeros(2) for i in range(8)}, HISTORY, {})

@@ -15,7 +15,7 @@ import pytest
 
 from dcnjax.rl import diagnostics, trainer
 from dcnjax.rl.config import PRESETS, preset, replace
-from dcnjax.studies import cli, mujoco as study
+from dcnjax.studies import cli, mujoco as study, records as records_lib, tables
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "experiments" / "mujoco_delayed.py"
@@ -37,8 +37,8 @@ def test_run_config_and_identity():
         assert cfg == replace(PRESETS["cpu"], env="hopper", delay=5, shaping={"delta": 0.5}, method=method)
     identity = args.identity()
     # What a resume must repeat: the study's flags and the whole config, nested, as JSON.
-    assert set(identity) == {"envs", "methods", "seeds", "seed_start", "undelayed_ppo", "share_programs", "preset",
-                             "checkpoint_every", "config"}
+    assert set(identity) == {"envs", "methods", "seeds", "seed_start", "undelayed_ppo", "constant_phi", "ppo_gae_lambdas",
+                             "share_programs", "preset", "checkpoint_every", "config"}
     assert identity["envs"] == ["fast", "hopper"] and identity["config"]["delay"] == 5
     assert identity["config"]["shaping"]["delta"] == 0.5 and identity["config"]["shaping"]["pagerank"]["mu"] == 0.01
     assert json.loads(json.dumps(identity)) == identity
@@ -52,9 +52,9 @@ def test_runs_and_their_programs():
     programs: one per (env, method) by default, one per env with --share-programs."""
     args = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--undelayed-ppo"])
     configs = study.check_flags(args)
-    assert list(configs) == [("fast", "none", 20), ("fast", "gcn", 20), ("fast", "dcn", 20), ("fast", "none", 1),
-                             ("hopper", "none", 20), ("hopper", "gcn", 20), ("hopper", "dcn", 20), ("hopper", "none", 1)]
-    assert configs[("hopper", "none", 1)] == replace(args.run_config("hopper", "none"), delay=1)
+    assert list(configs) == [(e, m, d, "") for e in ("fast", "hopper")
+                             for m, d in (("none", 20), ("gcn", 20), ("dcn", 20), ("none", 1))]
+    assert configs[("hopper", "none", 1, "")] == replace(args.run_config("hopper", "none"), delay=1)
     assert study.programs_of(args, configs) == [[key] for key in configs]
     shared = study.programs_of(cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--undelayed-ppo", "--share-programs"]),
                                configs)
@@ -64,6 +64,31 @@ def test_runs_and_their_programs():
     assert study.run_label(("hopper", "none", 1), 20) == "hopper/PPO · delay=1"
     with pytest.raises(SystemExit):  # --undelayed-ppo at --delay 1 would train the same run twice
         study.check_flags(cli.parse(study.StudyArgs, ["--undelayed-ppo", "--delay", "1"]))
+
+
+def test_controls_and_variants_trained_beside_the_methods():
+    """--constant-phi and --ppo-gae-lambdas: the runs they add after an env's methods, their
+    configs, names and labels, and (with --share-programs) the one program they share."""
+    argv = ["--envs", "fast", "--undelayed-ppo", "--constant-phi", "dcn", "--ppo-gae-lambdas", "1.0"]
+    args = cli.parse(study.StudyArgs, argv)
+    configs = study.check_flags(args)
+    constant, lambda1 = ("fast", "dcn", 20, study.CONSTANT_PHI), ("fast", "none", 20, "gae_lambda=1.0")
+    assert list(configs)[4:] == [constant, lambda1]
+    assert configs[constant] == replace(args.run_config("fast", "dcn"), shaping={"potential_control": "constant"})
+    assert configs[lambda1] == replace(args.run_config("fast", "none"), gae_lambda=1.0)
+    assert study.run_label(constant, 20) == "fast/φ_DCN · shaping.potential_control=constant"
+    assert study.run_label(lambda1, 20) == "fast/PPO · gae_lambda=1.0"
+    # The labels are those the tables give the runs (dcnjax.studies.tables.label_arms).
+    records = [{"env": "fast", "method": k[1], "config": dataclasses.asdict(c)} for k, c in configs.items()]
+    assert [tables.arm(r) for r in tables.label_arms(records[4:], reference=records[:4])] == [
+        "φ_DCN · shaping.potential_control=constant", "PPO · gae_lambda=1.0"]
+    shared = study.programs_of(cli.parse(study.StudyArgs, [*argv, "--share-programs"]), configs)
+    assert shared == [list(configs)]
+    assert study.program_name(shared[0], 20) == "fast-none+gcn+dcn+none_delay1+dcn_constant+none_gae_lambda1.0"
+    assert study.variant_of(("fast", "none", 20)) == "" and study.variant_of(lambda1) == "gae_lambda=1.0"
+    # A study without them keeps its runs' keys, and so its programs' names (its checkpoints).
+    plain = cli.parse(study.StudyArgs, ["--envs", "fast", "--undelayed-ppo", "--share-programs"])
+    assert study.program_name(study.programs_of(plain, study.check_flags(plain))[0], 20) == "fast-none+gcn+dcn+none_delay1"
 
 
 def test_run_records_hold_the_nested_config_and_each_seeds_curves(fast_config):
@@ -81,6 +106,10 @@ def test_run_records_hold_the_nested_config_and_each_seeds_curves(fast_config):
         records = study.run_records(cfg, [100, 101], metrics, timing, info)
         assert [(r["env"], r["method"], r["seed"], r["budget"]) for r in records] == [
             ("fast", cfg.method, 100, cfg.total_steps), ("fast", cfg.method, 101, cfg.total_steps)]
+        assert "variant" not in records[0]  # the study's methods: no variant
+        variant = study.run_records(cfg, [100], metrics, timing, info, "gae_lambda=1.0")[0]
+        assert variant["variant"] == "gae_lambda=1.0" and records_lib.run_key(variant)[3] == "gae_lambda=1.0"
+        assert records_lib.split_variants(records + [variant]) == (records, [variant])
         assert [r["final_return"] for r in records] == [3.0, 6.0]  # the last evaluation
         assert records[1]["eval_returns"] == [4.0, 5.0, 6.0] and records[1]["eval_returns_std"] == [0.5] * 3
         assert records[0]["eval_env_steps"] == [fast_config.batch_size * k for k in (3, 5, 6)]
@@ -150,6 +179,12 @@ OURS, TYRO = "ours", "tyro"
     (["--seed-start", "-1"], "--seed-start must be >= 0", OURS),
     (["--envs"], "--envs needs at least one value", OURS),
     (["--methods", "dcn", "dcn"], "--methods lists a value twice", OURS),
+    (["--methods", "none", "gcn", "--constant-phi", "dcn"], "--constant-phi dcn: the constant-Φ control is of a shaping "
+     "method of --methods (gcn)", OURS),
+    (["--constant-phi", "none"], "--constant-phi none", OURS),
+    (["--constant-phi", "dcn", "dcn"], "--constant-phi lists a value twice", OURS),
+    (["--ppo-gae-lambdas", "0"], "--ppo-gae-lambdas 0: a GAE λ is in (0, 1]", OURS),
+    (["--ppo-gae-lambdas", "0.95"], "is the study's own --gae-lambda", OURS),
     (["--delay", "0"], "delay must be an integer >= 1", OURS),
     (["--episode-length", "0"], "episode_length must be an integer >= 1", OURS),
     (["--num-minibatches", "7"], "must be divisible by num_minibatches = 7", OURS),
@@ -298,9 +333,12 @@ def test_a_study_written_before_a_config_field_existed_resumes_with_the_field_at
     study.prepare_out(args, seeds)
     saved = json.loads((tmp_path / "study.json").read_text())
     del saved["flags"]["config"]["adam_eps"]  # as a study written before the field existed
+    del saved["flags"]["constant_phi"], saved["flags"]["ppo_gae_lambdas"]  # and before these flags did
     (tmp_path / "study.json").write_text(json.dumps(saved))
     resumed = dataclasses.replace(args, resume=True)
     assert study.prepare_out(resumed, seeds) == tmp_path  # its default is what the older code did
+    with pytest.raises(SystemExit, match=r"different flags \(constant_phi\)"):
+        study.prepare_out(dataclasses.replace(resumed, constant_phi=("dcn",)), seeds)
     other = dataclasses.replace(resumed, config=dataclasses.replace(args.config, adam_eps=1e-5))
     with pytest.raises(SystemExit, match=r"different flags \(config.adam_eps\)"):
         study.prepare_out(other, seeds)

@@ -77,6 +77,10 @@ def test_compare_pairs_runs_and_names_every_quantity_that_differs():
         "('fast', 'dcn', 5, 0) final_return: differs",
         "('fast', 'dcn', 5, 1) metrics.dcn_loss: differs",
     ]
+    # A control trained beside the methods (a record with a variant) is a run of its own.
+    lam = study_record(0, variant="gae_lambda=1.0")
+    assert records_lib.compare([study_record(0)], [study_record(0), lam]) == [
+        "('fast', 'dcn', 5, 'gae_lambda=1.0', 0): only in after"]
     # To a tolerance the round-off goes; a NaN against a number never does.
     assert records_lib.compare(before[:2], after[:2], rtol=1e-9) == ["('fast', 'dcn', 5, 1) metrics.dcn_loss: differs"]
     # A quantity one side lacks, and curves of different lengths, are differences too.

@@ -11,6 +11,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from flax import struct
 
 from dcnjax.rl import health, trainer
 from dcnjax.studies import checkpoint, cli, compilation, mujoco as study, records as records_lib, runs
@@ -21,6 +22,16 @@ SCRIPT = ROOT / "experiments" / "mujoco_delayed.py"
 
 def finite(tree) -> bool:
     return bool(health.all_finite(tree))
+
+
+def assert_identical(run, other):
+    """Two runs' ``(state, metrics)`` bit for bit: every metric and every leaf of the state."""
+    (state, metrics), (other_state, other_metrics) = run, other
+    assert metrics.keys() == other_metrics.keys()
+    for name in metrics:
+        np.testing.assert_array_equal(metrics[name], other_metrics[name], err_msg=name)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(other_state), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_a_run_in_chunks_is_the_same_run(fast_config):
@@ -72,12 +83,44 @@ def test_a_run_out_of_time_stops_at_a_checkpoint_and_continues_to_the_same_end(f
     state, metrics = stopped.execute(programs, deadline=time.perf_counter() + 3600)  # time enough: to the end
     whole = runs.ResumableRun(fast_config, [0, 1], tmp_path / "whole", every=2)
     whole_state, whole_metrics = whole.execute(programs)
-    assert metrics.keys() == whole_metrics.keys() and metrics["iteration"].shape[1] == fast_config.num_iterations
-    for name in metrics:
-        np.testing.assert_array_equal(metrics[name], whole_metrics[name], err_msg=name)
-    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(whole_state)):
-        np.testing.assert_array_equal(a, b)
+    assert metrics["iteration"].shape[1] == fast_config.num_iterations
+    assert_identical((state, metrics), (whole_state, whole_metrics))
     stopped.close()
+    whole.close()
+
+
+@struct.dataclass
+class ArmBefore41:
+    """dcnjax.rl.arms.Arm as it was before it carried a constant Φ and a GAE λ (issue 41)."""
+
+    shaped: jax.Array
+    dcn: jax.Array
+    delta: jax.Array
+    shaped_weight: jax.Array
+    undelayed: jax.Array
+
+
+def test_a_checkpoint_written_before_a_setting_joined_the_arm_resumes_to_the_same_end(fast_config, tmp_path):
+    """A run's arm is its settings, which its caller gives again: a checkpoint whose arm lacks
+    the fields added since (the Table 3 study's, written before issue 41's arms) resumes, and
+    ends as a run never stopped."""
+    stopped = runs.ResumableRun(fast_config, [0, 1], tmp_path / "stopped", every=2)
+    programs = compilation.compile_all(stopped.lower(), workers=1)
+    with pytest.raises(runs.Stopped):
+        stopped.execute(programs, deadline=time.perf_counter())
+    state, history, meta = stopped.checkpointer.restore(stopped.template())
+    stopped.close()
+    arm = state.arm
+    old = state.replace(arm=ArmBefore41(arm.shaped, arm.dcn, arm.delta, arm.shaped_weight, arm.undelayed))
+    writer = checkpoint.Checkpointer(tmp_path / "old")
+    writer.save(2, old, history, meta)
+    writer.close()
+    assert "arm/gae_lambda" not in {leaf[0] for leaf in checkpoint.Checkpointer(tmp_path / "old", read_only=True).meta(2)["leaves"]}
+    resumed = runs.ResumableRun(fast_config, [0, 1], tmp_path / "old", every=2)
+    state, metrics = resumed.execute(programs)
+    whole = runs.ResumableRun(fast_config, [0, 1], tmp_path / "whole", every=2)
+    assert_identical((state, metrics), whole.execute(programs))
+    resumed.close()
     whole.close()
 
 
