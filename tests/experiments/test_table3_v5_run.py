@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 SCRIPT = Path(__file__).parents[2] / "experiments" / "results" / "table3_v5" / "run.sh"
-PARTS = ["walker2d_reference_main", "walker2d_reference_constant", "walker2d_reference_lambda1"]
+PARTS = ["walker2d_reference", "halfcheetah_reference", "hopper_ours"]
 
 pytestmark = pytest.mark.skipif(shutil.which("flock") is None or sys.platform != "linux", reason="needs flock (util-linux)")
 

@@ -36,22 +36,16 @@ declare -A PARTS=(
   [hopper_reference_main]="$REF --envs Hopper-v5 --methods none gcn dcn --undelayed-ppo --share-programs --seeds 10 --seed-start 100"
   [hopper_reference_constant]="$REF --envs Hopper-v5 --methods dcn --shaping.potential-control constant --seeds 10 --seed-start 100"
   [hopper_reference_lambda1]="$REF --envs Hopper-v5 --methods none --gae-lambda 1.0 --seeds 10 --seed-start 100"
-  # 2. Walker2d-v5, reference block, 5 seeds
-  [walker2d_reference_main]="$REF --envs Walker2d-v5 --methods none gcn dcn --undelayed-ppo --share-programs --seeds 5 --seed-start 100"
-  [walker2d_reference_constant]="$REF --envs Walker2d-v5 --methods dcn --shaping.potential-control constant --seeds 5 --seed-start 100"
-  [walker2d_reference_lambda1]="$REF --envs Walker2d-v5 --methods none --gae-lambda 1.0 --seeds 5 --seed-start 100"
-  # 3. HalfCheetah-v5, reference block, 5 seeds
-  [halfcheetah_reference_main]="$REF --envs HalfCheetah-v5 --methods none gcn dcn --undelayed-ppo --share-programs --seeds 5 --seed-start 100"
-  [halfcheetah_reference_constant]="$REF --envs HalfCheetah-v5 --methods dcn --shaping.potential-control constant --seeds 5 --seed-start 100"
-  [halfcheetah_reference_lambda1]="$REF --envs HalfCheetah-v5 --methods none --gae-lambda 1.0 --seeds 5 --seed-start 100"
-  # 4. Hopper-v5, our block, 5 seeds
-  [hopper_ours_main]="$OURS --envs Hopper-v5 --methods none dcn --share-programs --seeds 5 --seed-start 100"
-  [hopper_ours_constant]="$OURS --envs Hopper-v5 --methods dcn --shaping.potential-control constant --seeds 5 --seed-start 100"
+  # 2.–3. Walker2d-v5 and HalfCheetah-v5, reference block, 5 seeds: the block's six arms in one program
+  # (the constant-Φ control and λ = 1 as arms, dcnjax.rl.arms): a program's fixed cost an iteration
+  # is paid once, not three times (README, plan)
+  [walker2d_reference]="$REF --envs Walker2d-v5 --methods none gcn dcn --undelayed-ppo --constant-phi dcn --ppo-gae-lambdas 1.0 --share-programs --seeds 5 --seed-start 100"
+  [halfcheetah_reference]="$REF --envs HalfCheetah-v5 --methods none gcn dcn --undelayed-ppo --constant-phi dcn --ppo-gae-lambdas 1.0 --share-programs --seeds 5 --seed-start 100"
+  # 4. Hopper-v5, our block, 5 seeds, its three arms in one program
+  [hopper_ours]="$OURS --envs Hopper-v5 --methods none dcn --constant-phi dcn --share-programs --seeds 5 --seed-start 100"
 )
 ORDER=(hopper_reference_main hopper_reference_constant hopper_reference_lambda1
-       walker2d_reference_main walker2d_reference_constant walker2d_reference_lambda1
-       halfcheetah_reference_main halfcheetah_reference_constant halfcheetah_reference_lambda1
-       hopper_ours_main hopper_ours_constant)
+       walker2d_reference halfcheetah_reference hopper_ours)
 PARTS_IN_ORDER=("${ORDER[@]}")
 [ $# -gt 0 ] && ORDER=("$@")
 # JOBS parts at a time, in ORDER (default 1: one after another). Two 10-run parts side by side step
