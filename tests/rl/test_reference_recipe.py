@@ -98,7 +98,10 @@ def test_the_recipe_its_constant_control_and_ppo_with_lambda_1_share_one_program
     _, m = jax.jit(jax.vmap(shared))(trainer.seed_keys([0, 1] * 3), rows)
     for i, own in enumerate([dcn, constant, {k: np.asarray(v) for k, v in own_lambda1.items()}]):
         for name in trainer.METRIC_NAMES:
-            np.testing.assert_allclose(np.asarray(m[name])[2 * i:2 * i + 2], own[name], rtol=1e-4, atol=1e-5,
+            # Equal up to floating-point order (the shared program selects each run's Φ); a rank
+            # correlation moves by a step where that order swaps two near-tied values.
+            atol = 1e-3 if name == "potential_return_spearman" else 1e-5
+            np.testing.assert_allclose(np.asarray(m[name])[2 * i:2 * i + 2], own[name], rtol=1e-4, atol=atol,
                                        err_msg=f"{configs[i].method} {i} {name}")
     # Negative controls: the three arms learn differently.
     assert not np.allclose(dcn["shaping_advantage_share"], constant["shaping_advantage_share"])

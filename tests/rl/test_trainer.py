@@ -1,6 +1,8 @@
 """The fused training program (dcnjax.rl.trainer): learning, shaping end to end, vmap,
 determinism, tracing."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -174,7 +176,8 @@ def test_six_arms_in_one_program_train_as_each_in_its_own(fast_config):
                replace(fast_config, method="none", delay=1), replace(fast_config, shaping={"potential_control": "constant"}),
                replace(fast_config, method="none", gae_lambda=1.0)]
     template = arms.template(configs)
-    assert template.delay == fast_config.delay and template.shaping == configs[1].shaping  # the first shaping run's
+    # The first shaping run's shaping, its potential control "constant": each run's arm says.
+    assert template.delay == fast_config.delay and template.shaping == dataclasses.replace(configs[1].shaping, potential_control="constant")
     shared = trainer.make_train(template, operators=arms.operators(configs))
     keys = trainer.seed_keys([7] * len(configs))
     state, metrics = jax.jit(jax.vmap(shared))(keys, arms.stack([arms.arm_of(c, template) for c in configs]))
