@@ -172,7 +172,8 @@ class Policy(NamedTuple):
 
 def load_policies(study_dir: Path, env_names: tuple[str, ...] | None = None) -> list[Policy]:
     """Every run of the study in ``study_dir`` (of ``env_names``, default all; its controls and
-    variants, ``--constant-phi`` and ``--ppo-gae-lambdas``, left out), in the study's order, seeds within: its config and final policy (each program's template rebuilt as
+    variants, ``--constant-phi`` and ``--ppo-gae-lambdas``, left out), in the study's order,
+    seeds within: its config and final policy (each program's template rebuilt as
     :func:`dcnjax.studies.mujoco.main` built it, its newest checkpoint restored into it; nothing is
     compiled) and its recorded final return. A one-line error for a folder without a study, or
     a run without its record or whose checkpoint is missing or short of the final iteration."""

@@ -102,8 +102,9 @@ def template(configs: Sequence[TrainConfig]) -> TrainConfig:
     and δ of the first shaping run; each run's own come from its :class:`Arm`; the potential
     control ``"constant"`` if some run's is, and then each run's arm says whether its Φ is
     constant, :func:`dcnjax.rl.trainer.constant_by_arm`), its GAE λ (the shaping runs', which
-    they share), and their delay (the delayed one, if some runs are undelayed). ``ValueError`` if they cannot share one: if they differ in any other
-    setting, or in the delay beyond some runs' being undelayed."""
+    they share), and their delay (the delayed one, if some runs are undelayed). ``ValueError``
+    if they cannot share one: if they differ in any other setting, or in the delay beyond some
+    runs' being undelayed."""
     configs = list(configs)
     if not configs:
         raise ValueError("a program needs at least one config")

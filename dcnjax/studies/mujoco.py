@@ -66,8 +66,7 @@ class StudyArgs:
     --share-programs in the env's program."""
     share_programs: bool = False
     """Train an env's runs that differ only in method, δ, a constant Φ, plain PPO's GAE λ or an
-    undelayed reward side by side in
-    one vmapped program (dcnjax.rl.arms), for a GPU; off: one program per (env, method), for a CPU,
+    undelayed reward side by side in one vmapped program (dcnjax.rl.arms), for a GPU; off: one program per (env, method), for a CPU,
     where MJX slows down per env beyond about a hundred envs a program (docs/training.md)."""
     preset: str = "cpu"
     """Hyper-parameter preset: cpu (laptop, minutes), brax (one GPU, MJX-parallel), paper (seed
