@@ -106,16 +106,16 @@ TABLE3_ARMS = {  # folder suffix -> (the arms, their flags)
                   ("--methods", "dcn", "--shaping.potential-control", "shuffled")),
 }
 #: Issue 41's reference block at full scale (its CPU study: experiments/results/table3_v5/): the
-#: φ_GCN reference's PPO and shaping, with its Monte-Carlo-mix control and PPO with GAE λ = 1.
+#: φ_GCN reference's PPO and shaping, with its Monte-Carlo-mix control (a constant Φ) and PPO with
+#: GAE λ = 1, all six arms in one program as the CPU study's steps 2–4 train them (a program of
+#: this geometry pays its sequential rollout once an iteration, whatever its runs).
 TABLE3_REFERENCE = ("experiments/mujoco_delayed.py", "--preset", "reference", "--delay", "20", "--total-steps",
                     "3000000", "--seeds", "10", "--seed-start", "100", "--checkpoint-every", "25", "--no-progress")
 TABLE3_REFERENCE_ARMS = {
-    "_reference": ("PPO, φ_GCN-ref, φ_DCN-ref and undelayed PPO in the reference's recipe, one program",
-                   ("--methods", "none", "gcn", "dcn", "--undelayed-ppo", "--share-programs")),
-    "_reference_constant": ("φ_DCN-ref with a constant Φ (the Monte-Carlo-mix control)",
-                            ("--methods", "dcn", "--shaping.potential-control", "constant")),
-    "_reference_lambda1": ("PPO with GAE λ = 1 in the reference's recipe (the textbook fix for a delay)",
-                           ("--methods", "none", "--gae-lambda", "1.0")),
+    "_reference": ("PPO, φ_GCN-ref, φ_DCN-ref, undelayed PPO, the constant-Φ control (the Monte-Carlo mix) and "
+                   "PPO with GAE λ = 1 in the reference's recipe, one program",
+                   ("--methods", "none", "gcn", "dcn", "--undelayed-ppo", "--constant-phi", "dcn",
+                    "--ppo-gae-lambdas", "1.0", "--share-programs")),
 }
 PARITY_ENVS = {"halfcheetah": "brax_halfcheetah", "ant": "brax_ant"}
 PILOT_GAMES = ("ms_pacman", "gopher", "demon_attack", "amidar", "fishing_derby")

@@ -120,8 +120,7 @@ def check_flags(step: gpu_queue.Step) -> None:
 def test_the_committed_queue_lists_and_prints_every_step():
     names = [s.name for s in gpu_queue.STEPS]
     assert len(set(names)) == len(names) and names[0] == "throughput_paper_hopper"
-    assert {f"table3_{e}{arm}" for e in gpu_queue.TABLE3_ENVS for arm in ("", "_constant", "_shuffled", "_reference",
-                                                                        "_reference_constant", "_reference_lambda1")} <= set(names)
+    assert {f"table3_{e}{arm}" for e in gpu_queue.TABLE3_ENVS for arm in ("", "_constant", "_shuffled", "_reference")} <= set(names)
     assert all(s.estimate_s and s.estimate_s < 540 for s in gpu_queue.STEPS if s.kind != "study")  # each fits a slot
     assert len({s.lands for s in gpu_queue.STEPS if s.kind != "benchmark"}) == sum(s.kind != "benchmark" for s in gpu_queue.STEPS)
     for step in gpu_queue.STEPS:  # every command is one of our scripts, and its flags are valid
