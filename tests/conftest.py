@@ -6,7 +6,10 @@ Test modules take these as fixtures; none imports another test module.
 """
 
 import contextlib
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import jax
@@ -32,6 +35,35 @@ def pytest_configure(config):
         "markers", "slow: runs a script or a Python program in a subprocess (its own start-up and "
         "compiles: seconds to minutes on CPU); part of the default run, deselect with -m 'not slow'",
     )
+    share_compilation_cache(config)
+
+
+#: Set when this process made the run's compilation cache (and so removes it at the end).
+_OWN_CACHE: list[str] = []
+
+
+def share_compilation_cache(config) -> None:
+    """One JAX persistent compilation cache for the whole test run, new and empty at its start.
+
+    Many tests compile the same programs (the ``fast_config`` trainer, a study's program in the
+    process that trains it and in the one that resumes it, a script's subprocess after the test
+    that built its config), and compiling is most of what they cost on CPU. The first process to
+    configure (xdist's controller, or a plain ``pytest``) makes a fresh folder and names it in
+    ``JAX_COMPILATION_CACHE_DIR``, which the workers and every subprocess a test starts inherit,
+    so each distinct program is compiled once per run, never taken from an earlier one. A cache
+    entry is the compiled executable itself: a hit runs the same code (programs with host
+    callbacks are never cached by JAX). A ``JAX_COMPILATION_CACHE_DIR`` set before the run is
+    used as it is (set it to an empty string for no cache)."""
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="dcnjax-test-jax-cache-")
+        _OWN_CACHE.append(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    if os.environ["JAX_COMPILATION_CACHE_DIR"]:
+        jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+
+
+def pytest_unconfigure(config):
+    for folder in _OWN_CACHE:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 # ---- the trainer's plumbing config ----------------------------------------------------------
