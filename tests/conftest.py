@@ -35,14 +35,14 @@ def pytest_configure(config):
         "markers", "slow: runs a script or a Python program in a subprocess (its own start-up and "
         "compiles: seconds to minutes on CPU); part of the default run, deselect with -m 'not slow'",
     )
-    share_compilation_cache(config)
+    share_compilation_cache()
 
 
 #: Set when this process made the run's compilation cache (and so removes it at the end).
 _OWN_CACHE: list[str] = []
 
 
-def share_compilation_cache(config) -> None:
+def share_compilation_cache() -> None:
     """One JAX persistent compilation cache for the whole test run, new and empty at its start.
 
     Many tests compile the same programs (the ``fast_config`` trainer, a study's program in the

@@ -121,6 +121,8 @@ def test_the_committed_queue_lists_and_prints_every_step():
     names = [s.name for s in gpu_queue.STEPS]
     assert len(set(names)) == len(names) and names[0] == "throughput_paper_hopper"
     assert {f"table3_{e}{arm}" for e in gpu_queue.TABLE3_ENVS for arm in ("", "_constant", "_shuffled", "_reference")} <= set(names)
+    reference = {s.name: s for s in gpu_queue.STEPS}["table3_hopper_reference"].argv  # the block's six arms, one program
+    assert {"--undelayed-ppo", "--constant-phi", "--ppo-gae-lambdas", "--share-programs"} <= set(reference)
     assert all(s.estimate_s and s.estimate_s < 540 for s in gpu_queue.STEPS if s.kind != "study")  # each fits a slot
     assert len({s.lands for s in gpu_queue.STEPS if s.kind != "benchmark"}) == sum(s.kind != "benchmark" for s in gpu_queue.STEPS)
     for step in gpu_queue.STEPS:  # every command is one of our scripts, and its flags are valid
