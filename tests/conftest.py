@@ -8,6 +8,7 @@ Test modules take these as fixtures; none imports another test module.
 import contextlib
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -35,7 +36,35 @@ def pytest_configure(config):
         "markers", "slow: runs a script or a Python program in a subprocess (its own start-up and "
         "compiles: seconds to minutes on CPU); part of the default run, deselect with -m 'not slow'",
     )
+    compile_cheaply()
     share_compilation_cache()
+
+
+#: XLA's CPU compiler as the test run sets it (unless ``XLA_FLAGS`` is set): LLVM at -O0, and
+#: XLA's loop emitters in place of its fusion emitters. Compiling is most of what a test costs on
+#: CPU (the suite's programs are small and run briefly), and these flags make it cheaper: see
+#: :func:`compile_cheaply`.
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+
+
+def compile_cheaply() -> None:
+    """Set :data:`TEST_XLA_FLAGS` for the run, where ``XLA_FLAGS`` is not set already.
+
+    Measured on this project's 2-core CPU (2026-12-24, CPU seconds, jax 0.10.2): the
+    ``fast_config`` φ_DCN trainer compiles in 9.0 s against 23.8 at XLA's defaults, and the plain
+    PPO trainer on MJX's inverted pendulum in ... against 101 while each of its iterations runs
+    ... (``benchmarks/test_compile_flags.py``). Neither flag enables fast math: the arithmetic is IEEE
+    either way, though not always in the same order, and a test compares only what one process or
+    run computes under the same flags (the workers and subprocesses inherit them). A jaxlib that no
+    longer knows a flag aborts at start-up, so the flags are first tried in a child process, and
+    left unset (XLA's defaults) where it fails. Set ``XLA_FLAGS`` (empty for the defaults) to choose."""
+    if "XLA_FLAGS" in os.environ:
+        return
+    probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0).block_until_ready()"],
+                           env={**os.environ, "XLA_FLAGS": TEST_XLA_FLAGS, "JAX_PLATFORMS": "cpu"},
+                           capture_output=True, timeout=300)
+    if probe.returncode == 0:
+        os.environ["XLA_FLAGS"] = TEST_XLA_FLAGS
 
 
 #: Set when this process made the run's compilation cache (and so removes it at the end).

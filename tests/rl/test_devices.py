@@ -68,7 +68,9 @@ PROGRAM = textwrap.dedent("""
 
 @pytest.mark.slow
 def test_sharded_training_equals_one_device(fast_config):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    # The run's compiler flags (conftest.py) kept, four host devices added.
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
     names = {"TrainConfig": TrainConfig, "ShapingConfig": ShapingConfig, "PageRankOptions": PageRankOptions,
              "inf": float("inf")}
     assert eval(repr(fast_config), names) == fast_config  # the program gets this very config
