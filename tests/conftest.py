@@ -50,12 +50,14 @@ TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitte
 def compile_cheaply() -> None:
     """Set :data:`TEST_XLA_FLAGS` for the run, where ``XLA_FLAGS`` is not set already.
 
-    Measured on this project's 2-core CPU (2026-12-24, CPU seconds, jax 0.10.2): the
-    ``fast_config`` φ_DCN trainer compiles in 9.0 s against 23.8 at XLA's defaults, and the plain
-    PPO trainer on MJX's inverted pendulum in ... against 101 while each of its iterations runs
-    ... (``benchmarks/test_compile_flags.py``). Neither flag enables fast math: the arithmetic is IEEE
-    either way, though not always in the same order, and a test compares only what one process or
-    run computes under the same flags (the workers and subprocesses inherit them). A jaxlib that no
+    Measured on this project's 2-core CPU (``benchmarks/compile_flags.py``, 2026-12-24, CPU
+    seconds, jax 0.10.2): the ``fast_config``-sized φ_DCN trainer compiles in 11.3 s against 27.1
+    at XLA's defaults, and PPO on MJX's inverted pendulum (the ``cpu`` preset) in 45.0 against
+    105.4, while its 20,480 env steps run in 5.1 s against 1.7: on that task the flags pay while a
+    program runs fewer than ≈ 360,000 env steps after compiling (the test that PPO learns it runs
+    2 × 100,352). Neither flag enables fast math: the arithmetic is IEEE either way, though not
+    always in the same order, and a test compares only what one run computes under the same
+    flags (the workers and subprocesses inherit them). A jaxlib that no
     longer knows a flag aborts at start-up, so the flags are first tried in a child process, and
     left unset (XLA's defaults) where it fails. Set ``XLA_FLAGS`` (empty for the defaults) to choose."""
     if "XLA_FLAGS" in os.environ:
