@@ -14,6 +14,7 @@ BENCHMARK = "compile_flags"  # the module the `bench` fixture (conftest.py) impo
 def test_the_benchmark_measures_the_flags_the_tests_run_under(bench):
     assert bench.FLAGS_OF_THE_TESTS == conftest.TEST_XLA_FLAGS
     assert bench.Args().flags == ("", conftest.TEST_XLA_FLAGS)  # the defaults first: the baseline
+    assert bench.program_config("plumbing") == conftest.FAST  # the trainer the plumbing tests compile
 
 
 def test_the_test_run_sets_its_flags_unless_told_otherwise(monkeypatch):
