@@ -1,7 +1,6 @@
 """The benchmarks' record (benchmarks/recording.py): each table under a heading with the exact
 command, the recorded variables included and quoted so that a shell reruns it."""
 
-import os
 import re
 import shlex
 import sys
@@ -13,15 +12,15 @@ from dcnjax.studies import provenance
 def test_benchmark_records_name_the_variables_they_ran_under(tmp_path, monkeypatch):
     """A figure measured under JAX_DEFAULT_MATMUL_PRECISION=highest must say so in its command."""
     path = tmp_path / "RESULTS.md"
-    monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
+    for name in provenance.RECORDED_VARIABLES:  # the test run's own XLA_FLAGS (conftest.py) too
+        monkeypatch.delenv(name, raising=False)
     recording.record_benchmark(path, "bench.py", "plain run", "| a |")
     monkeypatch.setenv("JAX_DEFAULT_MATMUL_PRECISION", "highest")
     recording.record_benchmark(path, "bench.py", "precise run", "| b |")
     plain, precise = path.read_text().split("## bench.py")[1:]
     assert "JAX_DEFAULT_MATMUL_PRECISION" not in plain and "| a |" in plain and "plain run" in plain
     assert "Command: `JAX_DEFAULT_MATMUL_PRECISION=highest python " in precise and "| b |" in precise
-    assert provenance.environment_info()["variables"] == {"JAX_DEFAULT_MATMUL_PRECISION": "highest"} | (
-        {"XLA_FLAGS": os.environ["XLA_FLAGS"]} if "XLA_FLAGS" in os.environ else {})
+    assert provenance.environment_info()["variables"] == {"JAX_DEFAULT_MATMUL_PRECISION": "highest"}
 
 
 def test_benchmark_records_quote_their_command_so_a_shell_reruns_it(tmp_path, monkeypatch):
