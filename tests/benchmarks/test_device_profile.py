@@ -9,11 +9,17 @@ from dcnjax.rl import trainer
 
 
 def scoped(x):
+    """A matmul (O(n³)) under one scope and a row update (O(n)) under the other, about a thousand
+    times apart on CPU at any compile flags. Neither scope ends in an elementwise op that XLA
+    could fuse into the other scope's fusion (which is named after its root: a ``tanh`` after the
+    matmul, fused with an elementwise ``light`` op, was timed as ``light``), and the light scope
+    does no O(n²) elementwise work, which LLVM at -O0 (the test run's flags) makes as dear as the
+    matmul."""
     def body(c, _):
         with jax.named_scope("heavy"):
-            c = jnp.tanh(c @ c)  # O(n³)
+            c = c @ c  # O(n³)
         with jax.named_scope("light"):
-            c = c + 1.0  # O(n²)
+            c = c.at[0].add(1.0)  # O(n); keeps the entries away from underflow (max ≈ 39 after 4)
         return c, None
 
     return jax.lax.scan(body, x, None, length=4)[0]
@@ -25,7 +31,7 @@ def test_profile_attributes_time_to_the_scope_that_did_the_work():
     compiled(x)
     out, prof = profiling.profile(compiled, x, scopes=("heavy", "light", "absent"))
     np.testing.assert_array_equal(out, compiled(x))  # the profiled call computes the same
-    assert prof.by_scope["heavy"] > 3 * prof.by_scope["light"] > 0
+    assert prof.by_scope["heavy"] > 10 * prof.by_scope["light"] > 0
     assert prof.by_scope["absent"] == 0.0  # negative control: a scope no op is under
     assert prof.device_s > 0 and prof.wall_s > 0
     assert np.isclose(sum(o.seconds for o in prof.ops), prof.device_s)  # every op counted once
