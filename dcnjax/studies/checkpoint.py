@@ -19,6 +19,8 @@ shape (64, 32), expected (32, 32)``). Checkpoints written before leaves were nam
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import re
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,24 @@ import orbax.checkpoint as ocp
 
 #: How many differing leaves a refusal lists (then "and N more").
 _SHOWN_MISMATCHES = 5
+
+#: What orbax warns (through absl's logger) each time a read-only manager is made: that it is
+#: read-only, which the reader asked for. Not shown.
+_READ_ONLY_NOTICES = ("CheckpointManagerOptions.read_only=True", "Given directory is read only")
+
+
+@contextlib.contextmanager
+def _without_read_only_notices():
+    """Drop orbax's :data:`_READ_ONLY_NOTICES` from absl's logger while the block runs (every
+    other record passes)."""
+    logger = logging.getLogger("absl")
+    quiet = logging.Filter()
+    quiet.filter = lambda record: not str(record.msg).startswith(_READ_ONLY_NOTICES)
+    logger.addFilter(quiet)
+    try:
+        yield
+    finally:
+        logger.removeFilter(quiet)
 
 
 def leaf_path(path: tuple) -> str:
@@ -103,11 +123,12 @@ class Checkpointer:
     ``read_only``: to read another process's checkpoints (nothing is created, saved or deleted)."""
 
     def __init__(self, directory: Path | str, *, max_to_keep: int = 2, read_only: bool = False):
-        options = ocp.CheckpointManagerOptions(
-            max_to_keep=None if read_only else max_to_keep, enable_async_checkpointing=False, create=not read_only,
-            read_only=read_only)
         self.directory, self.read_only = Path(directory).absolute(), read_only
-        self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "history", "meta"))
+        with _without_read_only_notices() if read_only else contextlib.nullcontext():
+            options = ocp.CheckpointManagerOptions(
+                max_to_keep=None if read_only else max_to_keep, enable_async_checkpointing=False, create=not read_only,
+                read_only=read_only)
+            self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "history", "meta"))
 
     def latest_step(self) -> int | None:
         """The newest complete checkpoint's step (iterations done), or ``None``."""

@@ -1,6 +1,7 @@
 """Checkpoints (dcnjax.studies.checkpoint): atomic writes, exact restore, leaves named by pytree path,
 and refusals that name the leaf that does not match."""
 
+import logging
 import re
 
 import jax
@@ -178,3 +179,19 @@ def test_a_read_only_checkpointer_reads_the_history_and_refuses_to_save(tmp_path
         checkpoint.Checkpointer(tmp_path / "empty").history()
     checkpoint.Checkpointer(tmp_path / "nothing", read_only=True).close()
     assert not (tmp_path / "nothing").exists()  # a reader creates no folder
+
+
+def test_a_read_only_checkpointer_makes_no_read_only_warnings_and_hides_no_others(tmp_path, caplog):
+    writer = checkpoint.Checkpointer(tmp_path / "run")
+    writer.save(1, state(), HISTORY, {"run": "a"})
+    absl = logging.getLogger("absl")
+    with caplog.at_level(logging.WARNING, logger="absl"):
+        checkpoint.Checkpointer(tmp_path / "run", read_only=True).close()
+        assert not [r for r in caplog.records if "read only" in r.getMessage() or "read_only" in r.getMessage()]
+        # negative control: orbax's own warning, made outside a reader's construction, still shows
+        ocp.CheckpointManagerOptions(read_only=True)
+        absl.warning("Given directory is read only=%s", tmp_path)
+    shown = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("CheckpointManagerOptions.read_only=True") for m in shown), shown
+    assert f"Given directory is read only={tmp_path}" in shown
+    assert not absl.filters  # the reader's filter is gone
