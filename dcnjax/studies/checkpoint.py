@@ -35,16 +35,15 @@ _SHOWN_MISMATCHES = 5
 
 #: What orbax warns (through absl's logger) each time a read-only manager is made: that it is
 #: read-only, which the reader asked for. Not shown.
-_READ_ONLY_NOTICES = ("CheckpointManagerOptions.read_only=True", "Given directory is read only")
+_READ_ONLY_NOTICE = "Given directory is read only"
 
 
 @contextlib.contextmanager
-def _without_read_only_notices():
-    """Drop orbax's :data:`_READ_ONLY_NOTICES` from absl's logger while the block runs (every
+def _without_read_only_notice():
+    """Drop orbax's :data:`_READ_ONLY_NOTICE` from absl's logger while the block runs (every
     other record passes)."""
     logger = logging.getLogger("absl")
-    quiet = logging.Filter()
-    quiet.filter = lambda record: not str(record.msg).startswith(_READ_ONLY_NOTICES)
+    quiet = lambda record: not str(record.msg).startswith(_READ_ONLY_NOTICE)  # noqa: E731
     logger.addFilter(quiet)
     try:
         yield
@@ -124,10 +123,10 @@ class Checkpointer:
 
     def __init__(self, directory: Path | str, *, max_to_keep: int = 2, read_only: bool = False):
         self.directory, self.read_only = Path(directory).absolute(), read_only
-        with _without_read_only_notices() if read_only else contextlib.nullcontext():
-            options = ocp.CheckpointManagerOptions(
-                max_to_keep=None if read_only else max_to_keep, enable_async_checkpointing=False, create=not read_only,
-                read_only=read_only)
+        options = ocp.CheckpointManagerOptions(  # a reader saves at no interval (orbax warns where it must set that)
+            max_to_keep=None if read_only else max_to_keep, save_interval_steps=0 if read_only else 1,
+            enable_async_checkpointing=False, create=not read_only, read_only=read_only)
+        with _without_read_only_notice() if read_only else contextlib.nullcontext():
             self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "history", "meta"))
 
     def latest_step(self) -> int | None:
