@@ -43,7 +43,10 @@ def _without_read_only_notice():
     """Drop orbax's :data:`_READ_ONLY_NOTICE` from absl's logger while the block runs (every
     other record passes)."""
     logger = logging.getLogger("absl")
-    quiet = lambda record: not str(record.msg).startswith(_READ_ONLY_NOTICE)  # noqa: E731
+
+    def quiet(record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(_READ_ONLY_NOTICE)
+
     logger.addFilter(quiet)
     try:
         yield
