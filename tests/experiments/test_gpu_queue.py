@@ -23,7 +23,7 @@ STUDY = (str(ROOT / "experiments" / "mujoco_delayed.py"), "--envs", "fast", "--m
          "--total-steps", str(6 * 768), "--episode-length", "40", "--delay", "5", "--checkpoint-every", "1",
          "--no-progress", "--out", "{out}")
 STEPS = (
-    gpu_queue.Step("tiny_benchmark", "a section of RESULTS.md", "benchmark", BENCHMARK, "benchmarks/RESULTS.md", 5),
+    gpu_queue.Step("tiny_benchmark", "a section of RESULTS.md", "benchmark", BENCHMARK, "benchmarks/RESULTS.md", 4),
     gpu_queue.Step("tiny_study", "a study in two slices", "study", STUDY, "experiments/results/tiny"),
     gpu_queue.Step("too_long", "never started: longer than any budget here", "records",
                    ("-c", "raise SystemExit('must not run')"), "benchmarks/results/too_long.jsonl", 10**6),
@@ -55,10 +55,12 @@ def repo(tmp_path):
 
 def test_a_tiny_queue_runs_slices_and_collects_what_came_back(repo, tmp_path, monkeypatch, capsys):
     assert states(repo) == ["to do", "to do", "to do"]
-    # First call: the benchmark, then the study's first slice. With 290 of the 300 s kept back for
-    # packing, the study is told to stop after 10 s: it compiles longer than that, so it stops at
-    # its first checkpoint (every run advances at least one chunk).
-    monkeypatch.setattr(gpu_queue, "MARGIN_S", 290.0)
+    # First call: the benchmark (4 s estimated + 295 s margin fits the 300 s), then the study's
+    # first slice. With 295 of the 300 s kept back for packing, the study is told to stop after
+    # 5 s: it stops at the first checkpoint past that, at least one chunk in and (6 chunks in all)
+    # short of the end. How many chunks fit in 5 s depends on the machine, so the resumed
+    # iteration is checked as a range below.
+    monkeypatch.setattr(gpu_queue, "MARGIN_S", 295.0)
     first = tmp_path / "first"
     reports = gpu_queue.run_next(STEPS, repo, first, count=3, budget_s=300, min_slice_s=1)
     assert [(r["step"], r["status"], r["finished"]) for r in reports] == [("tiny_benchmark", 0, True), ("tiny_study", 0, False)]
@@ -88,7 +90,7 @@ def test_a_tiny_queue_runs_slices_and_collects_what_came_back(repo, tmp_path, mo
     assert not (repo / gpu_queue.STATE / "tiny_study.tar.gz").exists() and not (lands / "checkpoints").exists()
     assert {"results.jsonl.xz", "table.md", "study.json", "step.log"} <= {p.name for p in lands.iterdir()}  # records compressed
     (record,) = records_lib.read_records(lands / "results.jsonl")
-    assert record["timing"]["resumed_at_iteration"] == 1 and len(record["true_returns"]) == 6
+    assert 1 <= record["timing"]["resumed_at_iteration"] < 6 and len(record["true_returns"]) == 6
     commit_all(repo, "second slot")
     assert states(repo) == ["done", "done", "to do"]
     assert gpu_queue.run_next(STEPS[:2], repo, tmp_path / "third", count=3, budget_s=600, min_slice_s=1) == []
