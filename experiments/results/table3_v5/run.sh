@@ -43,9 +43,14 @@ declare -A PARTS=(
   [halfcheetah_reference]="$REF --envs HalfCheetah-v5 --methods none gcn dcn --undelayed-ppo --constant-phi dcn --ppo-gae-lambdas 1.0 --share-programs --seeds 5 --seed-start 100"
   # 4. Hopper-v5, our block, 5 seeds, its three arms in one program
   [hopper_ours]="$OURS --envs Hopper-v5 --methods none dcn --constant-phi dcn --share-programs --seeds 5 --seed-start 100"
+  # 5. Swimmer-v5, Ant-v5, Humanoid-v5 (issue 50), reference block, 5 seeds: steps 2-3's six arms in one program
+  [swimmer_reference]="$REF --envs Swimmer-v5 --methods none gcn dcn --undelayed-ppo --constant-phi dcn --ppo-gae-lambdas 1.0 --share-programs --seeds 5 --seed-start 100"
+  [ant_reference]="$REF --envs Ant-v5 --methods none gcn dcn --undelayed-ppo --constant-phi dcn --ppo-gae-lambdas 1.0 --share-programs --seeds 5 --seed-start 100"
+  [humanoid_reference]="$REF --envs Humanoid-v5 --methods none gcn dcn --undelayed-ppo --constant-phi dcn --ppo-gae-lambdas 1.0 --share-programs --seeds 5 --seed-start 100"
 )
 ORDER=(hopper_reference_main hopper_reference_constant hopper_reference_lambda1
-       walker2d_reference halfcheetah_reference hopper_ours)
+       walker2d_reference halfcheetah_reference hopper_ours
+       swimmer_reference ant_reference humanoid_reference)
 PARTS_IN_ORDER=("${ORDER[@]}")
 [ $# -gt 0 ] && ORDER=("$@")
 # JOBS parts at a time, in ORDER (default 1: one after another). Two 10-run parts side by side step
