@@ -39,12 +39,25 @@ def propagation_loss(probs: jax.Array, edge_weights: jax.Array) -> jax.Array:
     """ℓ_prop = Σ_ij Ã_ij ‖φ(X_i) − φ(X_j)‖² (eq. 16).
 
     Computed without the (n, n, classes) difference tensor, by expanding the square:
-    ``Σ_ij Ã_ij (‖φ_i‖² + ‖φ_j‖²) − 2 Σ_i φ_i · (Ã φ)_i``; O(n² · classes) like one matmul.
+    ``Σ_ij Ã_ij (‖ψ_i‖² + ‖ψ_j‖²) − 2 Σ_i ψ_i · (Ã ψ)_i``; O(n² · classes) like one matmul.
+
+    ``ψ = φ − μ`` with ``μ`` the edge-weighted mean of the φ's (``w_i = Σ_j Ã_ij + Σ_j Ã_ji``):
+    the loss is the same for any common shift ``μ``, but the expansion is a difference of sums
+    of ``‖·‖²``, and its absolute rounding error is about ``ε · Σ_ij Ã_ij (‖ψ_i‖² + ‖ψ_j‖²)``.
+    Unshifted (``ψ = φ``, terms of order ``‖φ‖² ≈ 1/classes``), that error is ``ε ≈ 1e-7`` of a
+    loss that is itself of order 1e-5 when the φ's are nearly equal (an untrained network), so
+    its value (and its gradient) would change by a percent with the reductions' summation order,
+    which differs between programs and CPUs. Shifted, every term is of the size of the spread of
+    the φ's, and the error is ``ε`` of the loss (``tests/test_losses.py`` checks both against a
+    float64 double sum). ``μ`` carries no gradient: the loss does not depend on it.
     """
-    sq = jnp.sum(probs * probs, axis=-1)
     row = jnp.sum(edge_weights, axis=1)
     col = jnp.sum(edge_weights, axis=0)
-    cross = jnp.sum(probs * jnp.dot(edge_weights, probs))
+    w = row + col
+    mu = jax.lax.stop_gradient(jnp.dot(w, probs) / jnp.maximum(jnp.sum(w), jnp.finfo(probs.dtype).tiny))
+    psi = probs - mu
+    sq = jnp.sum(psi * psi, axis=-1)
+    cross = jnp.sum(psi * jnp.dot(edge_weights, psi))
     return jnp.dot(row, sq) + jnp.dot(col, sq) - 2.0 * cross
 
 

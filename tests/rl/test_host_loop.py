@@ -41,8 +41,14 @@ def runs():
 def test_the_in_program_rollout_and_the_host_loop_train_the_same_runs(runs):
     (env, state, metrics), (loop_env, loop_state, loop_metrics) = runs
     assert metrics["iteration"].shape == (2, 3)
+    # The two paths lower their updates in different programs, whose reductions XLA may order
+    # differently (by CPU and fusion): the comparison is to a few float32 ulps, grown over three
+    # iterations, which every quantity below keeps because each is well conditioned. Eq. 16's loss
+    # was not until 2026-12-25: expanded on φ itself, it lost a loss of 2e-5 to the rounding of
+    # sums of order 1, and one ulp of 1.0 (1.2e-7) between the programs made dcn_loss differ by
+    # 0.6% on an AVX-512 AMD EPYC (dcnjax.losses.propagation_loss, tests/test_losses.py).
     for name in ("true_return_sum", "episodes", "reward_mean", "policy_loss", "value_loss", "dcn_loss",
-                 "shaping_std", "potential_std", "visited_node_fraction"):
+                 "dcn_propagation", "shaping_std", "potential_std", "visited_node_fraction"):
         np.testing.assert_allclose(loop_metrics[name], metrics[name], rtol=1e-4, atol=1e-6, err_msg=name)
     for a, b in zip(jax.tree.leaves(loop_state.params), jax.tree.leaves(state.params)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
