@@ -134,6 +134,21 @@ def final_records(batch: list[dict], scores: list[np.ndarray], args: AtariArgs) 
     return batch
 
 
+def study_programs(args: AtariArgs, todo: dict, seeds: list[int], out: Path):
+    """Each (game, method) run's progress tracker and :class:`~dcnjax.studies.runs.ResumableRun`
+    (its own host env; checkpoints under ``out``), as :func:`main` trains them."""
+    resumable, trackers = {}, {}
+    for (game, method), cfg in todo.items():
+        label = f"{game}/{method}"
+        env = atari.host_env(game, cfg.num_envs, args.settings())
+        trackers[game, method] = study.Progress(cfg.num_iterations, len(seeds), cfg.batch_size, label, args.progress)
+        resumable[game, method] = runs.ResumableRun(
+            cfg, seeds, out / "checkpoints" / f"{game}-{method}", args.checkpoint_every,
+            progress=trackers[game, method], env=env, meta={"program": label}, restart=env.restart,
+        )
+    return trackers, resumable
+
+
 def main(args: AtariArgs) -> Path:
     """Run the study of ``args`` (see the module docstring); returns the output folder."""
     deadline = study.deadline_of(args)
@@ -149,14 +164,7 @@ def main(args: AtariArgs) -> Path:
         print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")
     resumable, trackers = {}, {}
     try:
-        for (game, method), cfg in todo.items():
-            label = f"{game}/{method}"
-            env = atari.host_env(game, cfg.num_envs, args.settings())
-            trackers[game, method] = study.Progress(cfg.num_iterations, len(seeds), cfg.batch_size, label, args.progress)
-            resumable[game, method] = runs.ResumableRun(
-                cfg, seeds, out / "checkpoints" / f"{game}-{method}", args.checkpoint_every,
-                progress=trackers[game, method], env=env, meta={"program": label}, restart=env.restart,
-            )
+        trackers, resumable = study_programs(args, todo, seeds, out)
         print(f"compiling {2 * len(todo)} programs for {len(todo)} runs ...", flush=True)
         t0 = time.perf_counter()
         compiled = compilation.compile_all(

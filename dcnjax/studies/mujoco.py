@@ -391,20 +391,10 @@ def final_return_note(cfg: TrainConfig) -> str:
             f"episode (up to {cfg.episode_length} steps) with the deterministic policy, undelayed reward.")
 
 
-def main(args: StudyArgs) -> Path:
-    """Run the study of ``args`` (see the module docstring); returns the output folder."""
-    deadline = deadline_of(args)
-    configs = check_flags(args)
-    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
-    out = prepare_out(args, seeds)
-    info = provenance.environment_info()
-    command = provenance.command_line()
-    print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
-    records = records_lib.read_records(out / "results.jsonl") if records_lib.stored(out / "results.jsonl") else []
-    finished = {records_lib.run_key(r)[:4] for r in records}
-    todo = {key: cfg for key, cfg in configs.items() if key not in finished}
-    if finished:
-        print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")
+def study_programs(args: StudyArgs, todo: dict[RunKey, TrainConfig], seeds: list[int], out: Path):
+    """The study's programs for the runs ``todo``: each program's run keys, template config,
+    label, progress tracker and :class:`~dcnjax.studies.runs.ResumableRun` (checkpoints under
+    ``out``), by program name. ``experiments/program_identity.py`` lowers them as :func:`main` does."""
     delay = args.config.delay
     programs = {program_name(keys, delay): keys for keys in programs_of(args, todo)}
     templates = {name: arms.template([todo[k] for k in keys]) for name, keys in programs.items()}
@@ -420,6 +410,24 @@ def main(args: StudyArgs) -> Path:
         )
         for name, keys in programs.items()
     }  # a Gymnasium task's envs are made by its trainer (dcnjax.envs.native_mujoco), and restart on --resume
+    return programs, templates, labels, trackers, resumable
+
+
+def main(args: StudyArgs) -> Path:
+    """Run the study of ``args`` (see the module docstring); returns the output folder."""
+    deadline = deadline_of(args)
+    configs = check_flags(args)
+    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    out = prepare_out(args, seeds)
+    info = provenance.environment_info()
+    command = provenance.command_line()
+    print(f"device {info['device']}, jax {info['versions']['jax']}; writing to {out}")
+    records = records_lib.read_records(out / "results.jsonl") if records_lib.stored(out / "results.jsonl") else []
+    finished = {records_lib.run_key(r)[:4] for r in records}
+    todo = {key: cfg for key, cfg in configs.items() if key not in finished}
+    if finished:
+        print(f"resuming: {len(finished)} finished run(s) kept, {len(todo)} to go")
+    programs, templates, labels, trackers, resumable = study_programs(args, todo, seeds, out)
     workers = args.compile_workers or compilation.default_workers(2 * len(programs))
     try:
         print(f"compiling {2 * len(programs)} programs for {len(todo)} runs on {workers} threads ...", flush=True)
