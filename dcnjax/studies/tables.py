@@ -222,7 +222,7 @@ def results_table(records: list[dict], field: str = "final_return") -> str:
             if not runs:
                 row += ["–", "–"]
                 continue
-            finals = _finals(runs, field)  # a seed that finished no episode has no return
+            finals = finite_scores(runs, field)  # a seed that finished no episode has no return
             row += [estimate_cell(finals, "mean"), estimate_cell(finals, "iqm")] if finals.size else ["–", "–"]
             seeds.add(finals.size)
             budget.add(runs[0]["env_steps"][-1])
@@ -283,7 +283,7 @@ def diagnostics_table(records: list[dict], row: tuple[str, ...] = ("env", "metho
     return "\n".join(lines) + "\n"
 
 
-def _finals(runs: list[dict], field: str = "final_return") -> np.ndarray:
+def finite_scores(runs: list[dict], field: str = "final_return") -> np.ndarray:
     """The runs' finite :func:`score` ``field`` (a seed that finished no episode has none)."""
     values = np.array([score(r, field) for r in runs], np.float64)
     return values[np.isfinite(values)]
@@ -303,7 +303,7 @@ def improvement_table(records: list[dict], pairs: tuple[tuple[str, str], ...] = 
     envs = list(dict.fromkeys(r["env"] for r in records))
     pairs = tuple(p for p in pairs if any(groups.get((e, p[0])) and groups.get((e, p[1])) for e in envs))
     lines = ["| env | " + " | ".join(f"P({x} > {y})" for x, y in pairs) + " |", "|" + "---|" * (len(pairs) + 1)]
-    scores = lambda env, a: _finals(groups.get((env, a), []), field)
+    scores = lambda env, a: finite_scores(groups.get((env, a), []), field)
     fmt = lambda e: f"{e.value:.2f} [{e.low:.2f}, {e.high:.2f}]"
     for env in envs:
         cells = []
@@ -342,33 +342,53 @@ def claims(controls: tuple[tuple[str, str], ...] = ()) -> tuple[tuple[str, tuple
         (("3. the gain is the graph's (φ_DCN beats PPO and every control)", (("φ_DCN", "PPO"),) + mine),) if mine else ())
 
 
+#: The name of the row that averages every environment (stratified bootstrap).
+ALL = "**all**"
+
+
+def claim_estimates(records: list[dict], controls: tuple[tuple[str, str], ...] = (),
+                    field: str = "final_return") -> dict[str, dict[str, list[tuple[str, str, stats.Estimate]]]]:
+    """The P(X > Y) of :func:`score` ``field`` [95% CI] each claim of :func:`claims` rests on, as
+    ``{env: {claim: [(X, Y, estimate), ...]}}``: per environment of ``records``, and, with several,
+    under :data:`ALL` their mean over the environments that have both arms
+    (:func:`dcnjax.studies.stats.mean_probability_of_improvement`, stratified bootstrap); a
+    comparison whose arms are not both in an env is left out, and a claim with none left."""
+    groups = grouped(records)
+    envs = list(dict.fromkeys(r["env"] for r in records))
+    scores = lambda env, a: finite_scores(groups.get((env, a), []), field)
+    out = {}
+    for env in envs + ([ALL] if len(envs) > 1 else []):
+        for claim, pairs in claims(controls):
+            found = []
+            for x, y in pairs:
+                tasks = [(scores(e, x), scores(e, y)) for e in (envs if env == ALL else [env])]
+                tasks = [(sx, sy) for sx, sy in tasks if sx.size and sy.size]
+                if tasks:
+                    found.append((x, y, stats.mean_probability_of_improvement(tasks) if env == ALL
+                                  else stats.probability_of_improvement(*tasks[0])))
+            if found:
+                out.setdefault(env, {})[claim] = found
+    return out
+
+
 def claims_table(records: list[dict], controls: tuple[tuple[str, str], ...] = (),
                  fields: tuple[str, ...] = ("final_return",)) -> str:
     """Markdown: per environment (and, with several, their mean, stratified bootstrap) and claim
-    of :func:`claims`, its :func:`verdict` and the P(X > Y) [95% CI] it rests on, for each
-    :func:`score` in ``fields``; a claim with none of its arms in ``records`` is left out."""
-    groups = grouped(records)
-    envs = list(dict.fromkeys(r["env"] for r in records))
-    scores = lambda env, a, f: _finals(groups.get((env, a), []), f)
+    of :func:`claims`, its :func:`verdict` and the P(X > Y) [95% CI] it rests on
+    (:func:`claim_estimates`), for each :func:`score` in ``fields``; a claim with none of its arms
+    in ``records`` is left out."""
+    found = {f: claim_estimates(records, controls, f) for f in fields}
     fmt = lambda e: f"{e.value:.2f} [{e.low:.2f}, {e.high:.2f}]"
+    cell = lambda ests: (f"**{verdict([e for _, _, e in ests])}**: "
+                         + "; ".join(f"P({x} > {y}) = {fmt(e)}" for x, y, e in ests)) if ests else "–"
     lines = ["| env | claim | " + " | ".join(f"{SCORE_LABELS[f]}: verdict, P(X > Y)" for f in fields) + " |",
              "|" + "---|" * (len(fields) + 2)]
-    for env in envs + (["**all**"] if len(envs) > 1 else []):
-        for claim, pairs in claims(controls):
-            cells = []
-            for f in fields:
-                found = []
-                for x, y in pairs:
-                    tasks = [(scores(e, x, f), scores(e, y, f)) for e in (envs if env == "**all**" else [env])]
-                    tasks = [(sx, sy) for sx, sy in tasks if sx.size and sy.size]
-                    if tasks:
-                        est = (stats.mean_probability_of_improvement(tasks) if env == "**all**"
-                               else stats.probability_of_improvement(*tasks[0]))
-                        found.append((f"P({x} > {y})", est))
-                cells.append(f"**{verdict([e for _, e in found])}**: " + "; ".join(f"{n} = {fmt(e)}" for n, e in found)
-                             if found else "")
-            if any(cells):
-                lines.append(f"| {env} | {claim} | " + " | ".join(c or "–" for c in cells) + " |")
+    envs = list(dict.fromkeys(r["env"] for r in records))
+    for env in envs + ([ALL] if len(envs) > 1 else []):
+        for claim, _ in claims(controls):
+            cells = [cell(found[f].get(env, {}).get(claim, [])) for f in fields]
+            if any(c != "–" for c in cells):
+                lines.append(f"| {env} | {claim} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 
 
@@ -379,7 +399,7 @@ def published_comparison_table(records: list[dict], published: dict[str, dict[st
     and our PPO on the delayed reward and, where the records hold it (``delay`` 1), on the
     undelayed one (:func:`recovery_table` gives the share of the gap each arm recovers)."""
     envs = list(dict.fromkeys(r["env"] for r in records))
-    mean = lambda runs: float(np.mean(_finals(runs))) if _finals(runs).size else float("nan")
+    mean = lambda runs: float(np.mean(finite_scores(runs))) if finite_scores(runs).size else float("nan")
     show = lambda v: "–" if not np.isfinite(v) else f"{v:.1f}"
     lines = ["| env | φ_GCN ours | φ_GCN theirs | φ_DCN ours | φ_DCN theirs | PPO ours | PPO undelayed ours |",
              "|" + "---|" * 7]
@@ -425,9 +445,9 @@ def recovery_table(records: list[dict], fields: tuple[str, ...] = ("final_return
         shaped = [a for a in arms(runs) if a != METHOD_NAMES["none"]
                   and any(r["config"]["delay"] == delay for r in groups[(env, a)])]
         for name in shaped:
-            cells = [env, name, f"{np.mean(_finals(delayed)):.1f}", f"{np.mean(_finals(undelayed)):.1f}"]
+            cells = [env, name, f"{np.mean(finite_scores(delayed)):.1f}", f"{np.mean(finite_scores(undelayed)):.1f}"]
             for field in fields:
-                parts = [_finals(group, field) for group in (delayed, undelayed, groups[(env, name)])]
+                parts = [finite_scores(group, field) for group in (delayed, undelayed, groups[(env, name)])]
                 cells.append(recovery_cell(stats.recovery_share(*parts)) if all(p.size for p in parts) else "–")
             lines.append("| " + " | ".join(cells) + " |")
     if not lines:
@@ -464,7 +484,7 @@ def anchor_table(records: list[dict], anchors: dict, label: str) -> str:
     groups = grouped(records)
     lines = [f"| env | arm | budget | ours, mean | {label} | source |", "|---|---|---|---|---|---|"]
     for (env, name), runs in groups.items():
-        finals = _finals(runs)
+        finals = finite_scores(runs)
         ours = estimate_cell(finals, "mean") if finals.size else "–"
         anchor = anchors.get(env)
         if anchor is None:
