@@ -11,16 +11,16 @@ per-episode graph, for its recipe); on top of it, each importing only those belo
 :mod:`dcnjax.studies` (the experiments' studies, records and reports) and
 :mod:`dcnjax.gymnasium` (the shaping as Gymnasium wrappers). ``tests/test_layout.py`` checks
 the direction.
+
+``pip install dcnjax`` installs the method with JAX, Flax, Optax and NumPy, and importing it
+imports nothing more; the environments, the trainer, the wrappers' Gymnasium and the studies
+need the extras of ``pyproject.toml`` (``dcnjax[mjx]``, ``[mujoco]``, ``[atari]``,
+``[gymnasium]``, ``[sb3]``, ``[studies]``, ``[all]``), and say so in one line when used without
+(:mod:`dcnjax._extras`).
 """
 
 import importlib as _importlib
 import importlib.util as _importlib_util
-
-from dcnjax.envs import brax_compat
-
-# First, before any module imports Brax or MJX: without the optional backends' messages (the
-# method's one import from above it: every dcnjax import runs this file first).
-brax_compat.quiet_imports()
 
 from dcnjax.graph import (
     TransitionGraph,

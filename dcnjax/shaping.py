@@ -22,8 +22,6 @@ import jax
 import jax.numpy as jnp
 import optax
 
-import tyro
-
 from dcnjax import validation
 from dcnjax.graph import (
     ASSIGNMENTS,
@@ -70,7 +68,7 @@ class ShapingConfig:
     The seed paper's Table 1 sets μ = 0.01, η (its λ) = 10 and δ = 0.9.
     """
 
-    operator: tyro.conf.Suppress[Literal["dcn", "gcn"]] = "dcn"
+    operator: Literal["dcn", "gcn"] = "dcn"  # no flag of its own (dcnjax.studies.cli.MARKERS)
     """"dcn": PageRank digraph operator M_d (φ_DCN); "gcn": undirected M_u (φ_GCN). Set by --methods."""
     variant: Literal["self_loops", "teleport"] = "self_loops"
     """M_d's form: eq. 11's self loops, or eq. 10's teleport inside the propagated matrix."""

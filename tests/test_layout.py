@@ -3,9 +3,8 @@ subpackages, each importing only what is below it, with no import loop anywhere.
 
     method (dcnjax/*.py)  <  envs  <  rl  <  studies  <  gymnasium
 
-A module may import modules of its own part or of the parts below it, never above. The one
-exception is the package's own ``__init__``, which imports :mod:`dcnjax.envs.brax_compat` first
-thing, to quiet MJX before anything imports Brax (every dcnjax import runs it first).
+A module may import modules of its own part or of the parts below it, never above, with no
+exception.
 
 The import graph is read from the sources with ``ast``: every import, at the top of a module or
 inside a function (a lazy import closes a loop as surely, once it runs), plus the package
@@ -30,9 +29,8 @@ PACKAGE = ROOT / "dcnjax"
 #: The parts, bottom to top: a module may import those at its own level or below.
 LEVELS = {"method": 0, "envs": 1, "rl": 2, "studies": 3, "gymnasium": 4}
 #: The method's modules, at the top of the package (with its ``__init__``, the public API).
-METHOD = {"graph", "episode_graph", "pagerank", "operators", "model", "losses", "shaping", "validation"}
-#: Imports allowed against the direction: the package's first import (see the module docstring).
-EXEMPT = {("dcnjax", "dcnjax.envs"), ("dcnjax", "dcnjax.envs.brax_compat")}
+METHOD = {"graph", "episode_graph", "pagerank", "operators", "model", "losses", "shaping", "validation",
+          "running_statistics", "_extras"}
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -124,7 +122,7 @@ def test_the_package_has_the_method_and_four_parts_on_top():
 
 
 def test_imports_point_down_the_layers():
-    assert against_the_direction(import_graph(), EXEMPT) == []
+    assert against_the_direction(import_graph()) == []
 
 
 def test_no_import_loop():
@@ -134,7 +132,8 @@ def test_no_import_loop():
 def test_the_graph_sees_the_imports_the_package_has():
     """A sample of known edges, so that an empty graph cannot pass the two checks above."""
     graph = import_graph()
-    assert "dcnjax.envs.brax_compat" in graph["dcnjax"] and "dcnjax.graph" in graph["dcnjax"]
+    assert "dcnjax.graph" in graph["dcnjax"] and not any(m.startswith("dcnjax.envs") for m in graph["dcnjax"])
+    assert {"dcnjax._extras", "dcnjax.envs.brax_compat"} <= graph["dcnjax.rl"]
     assert {"dcnjax.rl.rollout", "dcnjax.rl.host_rollout", "dcnjax.envs.mujoco", "dcnjax.envs"} <= graph["dcnjax.rl.trainer"]
     assert "dcnjax.rl.trainer" in graph["dcnjax.rl.host_loop"]
     assert "dcnjax.envs.host" in graph["dcnjax.envs.atari"]  # imported inside host_env

@@ -38,7 +38,7 @@ from __future__ import annotations
 import dataclasses
 import numpy as np
 
-from dcnjax import validation
+from dcnjax import _extras, validation
 from dcnjax.envs.host import HostEnvPool, HostStep, HostVectorEnv, NewestFrames
 
 #: Emulator frames per agent step (ale-py's frame skip).
@@ -52,16 +52,30 @@ TABLE2_GAMES: tuple[str, ...] = (
 )
 
 
+def missing_ale_py() -> str:
+    """The one line that says ale-py is not installed, naming ``dcnjax[atari]`` ("" where it is)."""
+    return _extras.missing("atari", "dcnjax.envs.atari (the Atari games)", "ale_py")
+
+
+def require_ale_py() -> None:
+    """A one-line ``ImportError`` naming ``dcnjax[atari]`` unless ale-py is installed."""
+    if text := missing_ale_py():
+        raise ImportError(text)
+
+
 def games() -> tuple[str, ...]:
-    """The games ale-py (a dependency of dcnjax) ships: its ROM ids."""
+    """The games ale-py (of ``dcnjax[atari]``) ships: its ROM ids."""
+    require_ale_py()
     from ale_py import roms
 
     return tuple(roms.get_all_rom_ids())
 
 
 def is_game(name: str) -> bool:
-    """Whether ``name`` is an Atari game ale-py can make."""
-    return name in games()
+    """Whether ``name`` is an Atari game ale-py can make; without ale-py (``dcnjax[atari]``),
+    whether it is one of the seed's games (:data:`TABLE2_GAMES`, which the Atari presets name),
+    so that a config names one without ale-py, and playing it says what is missing."""
+    return name in games() if not missing_ale_py() else name in TABLE2_GAMES
 
 
 def clip_reward(reward: np.ndarray) -> np.ndarray:
@@ -111,6 +125,7 @@ def new_games(started: np.ndarray, frame_number: np.ndarray, episode_frame_numbe
 
 def fire_action(game: str) -> int | None:
     """The index of FIRE among ``game``'s minimal actions (the agent's), or None without it."""
+    require_ale_py()
     import ale_py
     from ale_py import roms
 
@@ -126,6 +141,7 @@ class AtariVector:
     :meth:`reset` and :meth:`step` (see the module docstring)."""
 
     def __init__(self, game: str, num_envs: int, settings: AtariSettings = AtariSettings(), *, seed: int = 0):
+        require_ale_py()
         from ale_py.vector_env import AtariVectorEnv  # the optional Atari dependency, imported when used
 
         validation.check_positive_int("num_envs", num_envs)

@@ -21,11 +21,15 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax import envs as brax_envs
-from brax.envs.wrappers import training as brax_wrappers
 
-from dcnjax import validation
+from dcnjax import _extras, validation
 from dcnjax.envs import brax_compat
+
+_extras.require("mjx", "dcnjax.envs.mujoco (the MJX envs)", "brax", "mujoco", "mujoco.mjx")
+brax_compat.quiet_imports()  # before Brax imports MJX: without MJX's messages about its optional Warp backend
+
+from brax import envs as brax_envs  # noqa: E402
+from brax.envs.wrappers import training as brax_wrappers  # noqa: E402
 
 
 class Corridor(brax_envs.Env):

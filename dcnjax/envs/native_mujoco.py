@@ -33,9 +33,9 @@ of a task:
 - **actions** from the policy's [−1, 1] rescaled to the task's bounds (Humanoid-v5: ±0.4).
 
 :func:`host_env` gives the trainer its :class:`~dcnjax.envs.host.HostVectorEnv`, with an
-evaluation of fresh undelayed envs seeded by each evaluation's key. EnvPool is a dependency of
-dcnjax on Linux; where it has no wheel, :func:`envpool_module` says so in one line and names the
-MJX envs.
+evaluation of fresh undelayed envs seeded by each evaluation's key. EnvPool comes with
+``dcnjax[mujoco]`` where it has a wheel; without it, :func:`envpool_module` says so in one line,
+naming the extra and the MJX envs.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dcnjax import validation
+from dcnjax import _extras, validation
 from dcnjax.envs.host import HostEnvPool, HostStep, HostVectorEnv, WholeSteps
 
 #: Gymnasium's MuJoCo v5 tasks this module steps (EnvPool's ids, Gymnasium's names).
@@ -62,15 +62,17 @@ def is_native(name: str) -> bool:
 
 
 def envpool_module():
-    """The ``envpool`` module, or a one-line ``ImportError`` saying what to do without it."""
+    """The ``envpool`` module, or a one-line ``ImportError`` saying what to do without it: install
+    ``dcnjax[mujoco]``, or use the MJX envs."""
+    hint = (f"EnvPool has wheels for Linux, macOS on arm64 and Windows; or use the MJX envs, which run "
+            f"everywhere: {', '.join(BRAX_PORTS.values())}")
+    _extras.require("mujoco", "dcnjax.envs.native_mujoco (Gymnasium's MuJoCo v5 tasks on EnvPool)", "envpool",
+                    hint=hint)
     try:
         import envpool
-    except ImportError as e:
-        raise ImportError(
-            f"Gymnasium's MuJoCo v5 tasks run on EnvPool, which is not importable here ({e}); install it with "
-            f"`pip install 'envpool>=1.2.5,<1.3'` (wheels for Linux), or use the MJX envs, which run "
-            f"everywhere: {', '.join(BRAX_PORTS.values())}"
-        ) from None
+    except ImportError as e:  # installed, but it does not import
+        raise ImportError(f"Gymnasium's MuJoCo v5 tasks run on EnvPool, which does not import here "
+                          f"({' '.join(str(e).split())}); {hint}") from None
     return envpool
 
 

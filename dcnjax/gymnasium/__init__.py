@@ -10,7 +10,11 @@ state (docs/gymnasium.md).
   v5 environments (``experiments/evaluate_gymnasium.py``).
 """
 
-from dcnjax.gymnasium.wrappers import (
+from dcnjax import _extras
+
+_extras.require("gymnasium", "dcnjax.gymnasium (the Gymnasium wrappers)", "gymnasium")
+
+from dcnjax.gymnasium.wrappers import (  # noqa: E402
     DCNShaping,
     DelayedReward,
     GraphShaper,

@@ -22,7 +22,12 @@ Imported only by :data:`dcnjax.gymnasium.SB3VecDCNShaping` (SB3 is an optional d
 from __future__ import annotations
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from dcnjax import _extras
+
+_extras.require("sb3", "dcnjax.gymnasium.sb3 (the Stable-Baselines3 wrapper)", "stable_baselines3")
+
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper  # noqa: E402
 
 from dcnjax.gymnasium.wrappers import GraphShaper, _vector_obs_dim
 from dcnjax.shaping import ShapingConfig

@@ -56,10 +56,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from brax.training.acme import running_statistics, specs
 from gymnasium.vector import AutoresetMode
 
-from dcnjax import graph as graph_lib, shaping as shaping_lib, validation
+from dcnjax import graph as graph_lib, running_statistics, shaping as shaping_lib, validation
+from dcnjax import running_statistics as specs  # Brax's running statistics without Brax; specs.Array: its name there
 from dcnjax.rl import health, trainer
 from dcnjax.rl.advantages import gae
 from dcnjax.shaping import ShapingConfig

@@ -14,5 +14,12 @@
   host (:mod:`dcnjax.envs.host`), inside the program or around it.
 
 Builds on the method (:mod:`dcnjax`) and the environments (:mod:`dcnjax.envs`); imports nothing
-of :mod:`dcnjax.studies` or :mod:`dcnjax.gymnasium`.
+of :mod:`dcnjax.studies` or :mod:`dcnjax.gymnasium`. The trainer is built on Brax's PPO networks
+and steps the MJX envs: it needs ``dcnjax[mjx]``.
 """
+
+from dcnjax import _extras
+from dcnjax.envs import brax_compat
+
+_extras.require("mjx", "dcnjax.rl (the trainer)", "brax", "mujoco", "mujoco.mjx")
+brax_compat.quiet_imports()  # before any of its modules imports Brax, which imports MJX

@@ -15,8 +15,6 @@ import types
 import typing
 from typing import Any, Literal
 
-import tyro
-
 from dcnjax import validation
 from dcnjax.envs import atari, native_mujoco
 from dcnjax.envs.mujoco import ENVIRONMENTS
@@ -54,7 +52,7 @@ class TrainConfig:
     φ_GCN) or ``None``, plain PPO on the delayed reward; :attr:`method` names it.
     """
 
-    env: tyro.conf.Suppress[str] = "halfcheetah"
+    env: str = "halfcheetah"  # no flag of its own (dcnjax.studies.cli.MARKERS)
     """Environment name (Brax/MJX: :data:`dcnjax.envs.mujoco.ENVIRONMENTS`; Gymnasium's MuJoCo v5 on
     EnvPool: :data:`dcnjax.envs.native_mujoco.NATIVE_ENVS`); scripts set it from --envs."""
     delay: int = 20
@@ -130,7 +128,7 @@ class TrainConfig:
     """Fresh environments each evaluation plays one full episode in (0: no evaluation)."""
     on_nonfinite: Literal["skip", "stop"] = "skip"
     """On a NaN/inf (or unconverged PageRank): skip the bad update and count it, or stop (dcnjax.rl.health)."""
-    shaping: tyro.conf.AvoidSubcommands[ShapingConfig | None] = ShapingConfig()
+    shaping: ShapingConfig | None = ShapingConfig()
     """The shaping method (seed Table 1: μ 0.01, λ = η 10, δ 0.9); None: plain PPO. Scripts
     set it from --methods."""
 
@@ -189,6 +187,7 @@ def validate(c: TrainConfig) -> None:
         raise ValueError(
             f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}, Gymnasium's "
             f"{', '.join(native_mujoco.NATIVE_ENVS)} (EnvPool), or an Atari game of ale-py"
+            + (f"; {note}" if (note := atari.missing_ale_py()) else "")
         )
     if not (c.shaping is None or isinstance(c.shaping, ShapingConfig)):
         raise ValueError(f"shaping must be a ShapingConfig or None (plain PPO), got {c.shaping!r}")

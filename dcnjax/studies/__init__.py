@@ -14,5 +14,9 @@
   tables, curves, ``table.md``, bootstrap statistics, the published scores beside ours.
 
 Builds on :mod:`dcnjax.rl`, :mod:`dcnjax.envs` and the method; imports nothing of
-:mod:`dcnjax.gymnasium`.
+:mod:`dcnjax.gymnasium`. Needs ``dcnjax[studies]``.
 """
+
+from dcnjax import _extras
+
+_extras.require("studies", "dcnjax.studies (the studies)", "tyro", "orbax.checkpoint", "matplotlib", "tqdm", "scipy")

@@ -88,6 +88,10 @@ class AtariArgs:
 def check_flags(args: AtariArgs) -> dict[tuple[str, str], TrainConfig]:
     """Every run's config, or a one-line error for the first bad flag (before anything compiles)."""
     study.check_common_flags(args, counts=("seeds", "checkpoint_every", "eval_games"), lists=("games", "methods"))
+    try:
+        atari.require_ale_py()
+    except ImportError as e:
+        raise fail(str(e)) from None
     unknown = [g for g in args.games if not atari.is_game(g)]
     if unknown:
         raise fail(f"unknown game(s) {' '.join(unknown)}; ale-py's games include {', '.join(atari.TABLE2_GAMES)}")

@@ -11,6 +11,9 @@ flag overrides them.
 Bad input ends the program with a one-line ``error: …`` on stderr and exit status 1
 (:func:`fail`); tyro's own parse errors (an unknown flag, a value of the wrong type) keep
 tyro's message and its exit status 2.
+
+tyro's markers on the config tree (:data:`MARKERS`) are applied here, when this module is
+imported, so that neither the method nor the trainer imports tyro.
 """
 
 from __future__ import annotations
@@ -18,17 +21,40 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from typing import Sequence, TypeVar
+import typing
+from typing import Any, Sequence, TypeVar
 
 import tyro
 
 from dcnjax import validation
-from dcnjax.rl.config import PRESETS
+from dcnjax.rl.config import PRESETS, TrainConfig
+from dcnjax.shaping import ShapingConfig
 
 Args = TypeVar("Args")
 
 #: The annotation that lays a TrainConfig's fields out as top-level flags.
 FLAT = tyro.conf.arg(name="")
+
+#: tyro's markers on fields of the config tree: those a script sets from flags of its own
+#: (``env`` from --envs, ``operator`` from --methods) are no flags, and ``shaping`` (a
+#: ShapingConfig or None) is one group of flags, not a subcommand for each.
+MARKERS: dict[tuple[type, str], Any] = {
+    (TrainConfig, "env"): tyro.conf.Suppress,
+    (TrainConfig, "shaping"): tyro.conf.AvoidSubcommands,
+    (ShapingConfig, "operator"): tyro.conf.Suppress,
+}
+
+
+def apply_markers(markers: dict[tuple[type, str], Any] = MARKERS) -> None:
+    """Annotate each field of ``markers`` with its marker, ``Annotated[its type, marker]``, as
+    its class would if it imported tyro (idempotent)."""
+    for (cls, name), marker in markers.items():
+        hint = typing.get_type_hints(cls, include_extras=True)[name]
+        if not (typing.get_origin(hint) is typing.Annotated and marker in typing.get_args(hint)[1:]):
+            cls.__annotations__[name] = marker[hint]
+
+
+apply_markers()
 
 
 def fail(message: str) -> SystemExit:

@@ -169,9 +169,10 @@ def test_actions_in_minus_one_one_are_rescaled_to_the_tasks_bounds():
         NativeMujocoVector("Hopper-v5", 1).send(np.zeros((1, 3)))
 
 
-def test_without_envpool_the_error_is_one_line_naming_the_mjx_envs(monkeypatch):
+def test_without_envpool_the_error_is_one_line_naming_the_extra_and_the_mjx_envs(monkeypatch):
     monkeypatch.setitem(sys.modules, "envpool", None)  # `import envpool` now raises ImportError
     with pytest.raises(ImportError) as error:
         native_mujoco.envpool_module()
     message = str(error.value)
-    assert "\n" not in message and "hopper" in message and "halfcheetah" in message and "pip install" in message
+    assert "\n" not in message and "hopper" in message and "halfcheetah" in message
+    assert "pip install 'dcnjax[mujoco]'" in message

@@ -9,10 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.training.acme import running_statistics
 from gymnasium.utils.env_checker import check_env
 
 import dcnjax
+from dcnjax import running_statistics
 from dcnjax.envs import mujoco as dcn_envs
 from dcnjax.gymnasium import DCNShaping, DelayedReward, GraphShaper, VectorDCNShaping, refit
 from tests.conftest import ScriptedBraxEnv
