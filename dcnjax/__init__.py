@@ -5,8 +5,9 @@ The method of Sang et al. (Front. Phys. 2023), φ_DCN, and its undirected baseli
 for the map from equations to functions.
 
 The method is this package's own modules (``graph``, ``pagerank``, ``operators``, ``model``,
-``losses``, ``shaping``, with ``validation``; and ``episode_graph``, the φ_GCN reference's
-per-episode graph, for its recipe); on top of it, each importing only those below:
+``losses``, ``shaping``, with ``validation``; ``episode_graph``, the φ_GCN reference's
+per-episode graph, for its recipe; and ``shaper``, the whole shaping step as one object,
+:func:`make_shaper`, which the trainer and the wrappers call); on top of it, each importing only those below:
 :mod:`dcnjax.envs` (the environments), :mod:`dcnjax.rl` (PPO with the shaping),
 :mod:`dcnjax.studies` (the experiments' studies, records and reports) and
 :mod:`dcnjax.gymnasium` (the shaping as Gymnasium wrappers). ``tests/test_layout.py`` checks
@@ -46,6 +47,7 @@ from dcnjax.operators import (
     teleport_matrix,
 )
 from dcnjax.pagerank import PageRankOptions, PageRankResult, pagerank, pagerank_solve
+from dcnjax.shaper import Shaper, ShapingState, ShapingStep, Transitions, Variant, make_shaper
 from dcnjax.shaping import (
     ShapingConfig,
     fit_network,
@@ -67,8 +69,13 @@ __all__ = [
     "DCNLoss",
     "PageRankOptions",
     "PageRankResult",
+    "Shaper",
     "ShapingConfig",
+    "ShapingState",
+    "ShapingStep",
     "TransitionGraph",
+    "Transitions",
+    "Variant",
     "add_transitions",
     "adjacency",
     "assign_nodes",
@@ -81,6 +88,7 @@ __all__ = [
     "graph_loss",
     "graph_operator",
     "init_params",
+    "make_shaper",
     "mean_returns",
     "mean_rewards",
     "node_features",

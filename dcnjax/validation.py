@@ -14,6 +14,7 @@ import dataclasses
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -145,3 +146,12 @@ def check_leading_shape(name: str, x: Any, expected: tuple[int, ...], what: str)
     shape = tuple(np.shape(x))
     if shape[: len(expected)] != tuple(expected):
         raise ValueError(f"{name} must have leading shape {tuple(expected)} ({what}), got {shape}")
+
+
+def all_finite(*trees: Any) -> jax.Array:
+    """True (a scalar bool array) when every inexact leaf of ``trees`` is finite: the in-program
+    check of a value computed under ``jit`` (the checks above are of concrete inputs)."""
+    leaves = [x for t in trees for x in jax.tree.leaves(t) if jnp.issubdtype(jnp.result_type(x), jnp.inexact)]
+    if not leaves:
+        return jnp.asarray(True)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))

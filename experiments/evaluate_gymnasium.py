@@ -11,12 +11,12 @@ and length, the MJX final return, the versions) and ``gymnasium.md`` (per env an
 and Gymnasium returns, mean and IQM with 95% bootstrap CIs over seeds, and their ratio; the
 envs without a counterpart and why), and prints the table. Which envs map, and what differs
 even where they do (the XML models, ant's start state, swimmer's backend), is
-:mod:`dcnjax.gymnasium.mujoco`'s docstring.
+:mod:`dcnjax.studies.gymnasium_mujoco`'s docstring.
 """
 
 import tyro
 
-from dcnjax.gymnasium import mujoco as gymnasium_mujoco
+from dcnjax.studies import gymnasium_mujoco
 
 if __name__ == "__main__":
     gymnasium_mujoco.main(tyro.cli(gymnasium_mujoco.EvaluateArgs, description=__doc__.split("\n")[0]))

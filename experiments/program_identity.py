@@ -7,8 +7,9 @@ Each case below is a study's command line (``experiments/mujoco_delayed.py``'s o
 ``experiments/atari.py``'s flags): its programs are built as the study builds them
 (:func:`dcnjax.studies.mujoco.study_programs`, :func:`dcnjax.studies.atari.study_programs`), lowered
 (the ``init`` and ``run`` program of each) and their StableHLO text hashed, without debug
-information (source lines move with any edit). Equal hashes mean equal programs, so every number
-they compute is the same on a given machine and jaxlib; nothing is compiled or run. The cases
+information (source lines move with any edit), as it is and up to the names of its private
+functions (:func:`canonical`). Equal hashes mean equal programs, so every number they compute is
+the same on a given machine and jaxlib; nothing is compiled or run. The cases
 cover every preset's programs: ``cpu``, ``paper`` and ``reference`` with PPO, φ_GCN and φ_DCN
 (``reference``: φ_GCN-ref and φ_DCN-ref), the controls (constant and shuffled Φ, PPO with λ = 1,
 undelayed PPO) in programs of their own and shared, and Atari.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -66,24 +68,70 @@ def lowered_texts(study: str, flags: list[str]) -> dict[str, str]:
                 run.close()
 
 
+FUNCTION = re.compile(r"^  func\.func (?:(private|public) )?@([\w.$-]+)\(", re.M)
+CALLEE = re.compile(r"@([\w.$-]+)")
+
+
+def canonical(text: str) -> str:
+    """``text`` up to the names and sharing of its private functions: each is named by a hash of
+    its body (callees named so first), identical ones merged, and they are listed sorted.
+
+    JAX lowers a jitted helper it meets twice (``jnp.where`` inside ``remainder``, say) as one
+    private function or as two identical ones numbered apart (``@_where``, ``@_where_82``),
+    depending on whether its tracing cache hit, which moves with unrelated code traced before.
+    XLA inlines every private function, so two texts equal here are the same program; the
+    public function's ops, and each private body, must still match op for op."""
+    starts = [m.start() for m in FUNCTION.finditer(text)]
+    if not starts:
+        return text
+    head, tail = text[:starts[0]], text[text.rindex("\n}") :]
+    chunks = [text[a:b].rstrip() + "\n" for a, b in zip(starts, starts[1:] + [len(text) - len(tail)])]
+    private = {FUNCTION.match(c).group(2): c for c in chunks if FUNCTION.match(c).group(1) == "private"}
+    names: dict[str, str] = {}
+    while len(names) < len(private):
+        resolved = len(names)
+        for name, chunk in private.items():
+            callees = set(CALLEE.findall(chunk)) & set(private) - {name}
+            if name not in names and callees <= set(names):
+                body = CALLEE.sub(lambda m: names.get(m.group(1), "@" + m.group(1)), chunk.replace(f"@{name}(", "@SELF(", 1))
+                names[name] = "@f" + hashlib.sha256(body.encode()).hexdigest()[:16]
+        if len(names) == resolved:  # a cycle: leave the rest named as they are
+            break
+    rename = lambda chunk: CALLEE.sub(lambda m: names.get(m.group(1), "@" + m.group(1)), chunk)
+    public = [rename(c) for c in chunks if FUNCTION.match(c).group(2) not in private]
+    return head + "".join(public) + "".join(sorted({rename(c) for c in private.values()})) + tail
+
+
+def digests(text: str) -> dict[str, str]:
+    """The text's hash, and its :func:`canonical` form's."""
+    sha = lambda t: hashlib.sha256(t.encode()).hexdigest()
+    return {"text": sha(text), "canonical": sha(canonical(text))}
+
+
 def record(path: str) -> None:
     hashes = {}
     for case, (study, flags) in CASES.items():
         for program, text in lowered_texts(study, flags).items():
-            hashes[f"{case}:{program}"] = hashlib.sha256(text.encode()).hexdigest()
-            print(f"{case}:{program} {hashes[f'{case}:{program}'][:16]}", flush=True)
+            hashes[f"{case}:{program}"] = digests(text)
+            print(f"{case}:{program} {hashes[f'{case}:{program}']['text'][:16]}", flush=True)
     Path(path).write_text(json.dumps(hashes, indent=1, sort_keys=True) + "\n")
     print(f"{len(hashes)} programs to {path}")
 
 
 def compare(before: str, after: str) -> int:
+    """Each program: the same text, the same up to its private functions' names, or differs."""
     a, b = json.loads(Path(before).read_text()), json.loads(Path(after).read_text())
     if set(a) != set(b):
         print(f"different programs: only before {sorted(set(a) - set(b))}, only after {sorted(set(b) - set(a))}")
-    differ = sorted(k for k in set(a) & set(b) if a[k] != b[k])
+    common = sorted(set(a) & set(b))
+    renamed = [k for k in common if a[k]["text"] != b[k]["text"] and a[k]["canonical"] == b[k]["canonical"]]
+    differ = [k for k in common if a[k]["canonical"] != b[k]["canonical"]]
+    for k in renamed:
+        print(f"{k}: the same program, its private functions named or shared otherwise")
     for k in differ:
         print(f"{k}: differs")
-    print(f"{len(set(a) & set(b))} programs compared: {len(differ)} differ")
+    print(f"{len(common)} programs compared: {len(common) - len(renamed) - len(differ)} the same text, "
+          f"{len(renamed)} the same up to private function names, {len(differ)} differ")
     return int(bool(differ) or set(a) != set(b))
 
 

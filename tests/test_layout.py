@@ -30,7 +30,7 @@ PACKAGE = ROOT / "dcnjax"
 LEVELS = {"method": 0, "envs": 1, "rl": 2, "studies": 3, "gymnasium": 4}
 #: The method's modules, at the top of the package (with its ``__init__``, the public API).
 METHOD = {"graph", "episode_graph", "pagerank", "operators", "model", "losses", "shaping", "validation",
-          "running_statistics", "_extras"}
+          "running_statistics", "_extras", "shaper", "diagnostics", "returns"}
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -125,6 +125,16 @@ def test_imports_point_down_the_layers():
     assert against_the_direction(import_graph()) == []
 
 
+def test_the_wrappers_import_only_the_method():
+    """The Gymnasium and SB3 wrappers shape through the method layer alone (dcnjax.shaper), not
+    the trainer (rl) nor the studies; the code that plays our trained policies on Gymnasium is a study's."""
+    graph = import_graph()
+    wrappers = {m for m in graph if m.startswith("dcnjax.gymnasium")}
+    assert wrappers >= {"dcnjax.gymnasium.wrappers", "dcnjax.gymnasium.sb3"}
+    above = sorted(f"{a} -> {b}" for a in wrappers for b in graph[a] if part(b) != "method" and part(b) != "gymnasium")
+    assert above == []
+
+
 def test_no_import_loop():
     assert find_cycle(import_graph()) is None
 
@@ -134,7 +144,8 @@ def test_the_graph_sees_the_imports_the_package_has():
     graph = import_graph()
     assert "dcnjax.graph" in graph["dcnjax"] and not any(m.startswith("dcnjax.envs") for m in graph["dcnjax"])
     assert {"dcnjax._extras", "dcnjax.envs.brax_compat"} <= graph["dcnjax.rl"]
-    assert {"dcnjax.rl.rollout", "dcnjax.rl.host_rollout", "dcnjax.envs.mujoco", "dcnjax.envs"} <= graph["dcnjax.rl.trainer"]
+    assert {"dcnjax.rl.rollout", "dcnjax.rl.host_rollout", "dcnjax.envs.factory", "dcnjax.envs", "dcnjax.shaper"} <= graph["dcnjax.rl.trainer"]
+    assert "dcnjax.shaper" in graph["dcnjax.gymnasium.wrappers"]
     assert "dcnjax.rl.trainer" in graph["dcnjax.rl.host_loop"]
     assert "dcnjax.envs.host" in graph["dcnjax.envs.atari"]  # imported inside host_env
     assert "dcnjax.gymnasium.sb3" in graph["dcnjax.gymnasium"]  # imported on first use

@@ -365,7 +365,7 @@ class HostVectorEnv:
         self.delay, self.evaluation = delay, evaluation
         self.evaluations: list[HostEvaluationEnv] = []  # the evaluation envs made for trainers
         stacks = jax.ShapeDtypeStruct((num_envs, *self.observation_shape), self.observation_dtype)
-        self._reset_shapes = (stacks, jax.ShapeDtypeStruct((), np.int32))
+        self.reset_shapes = (stacks, jax.ShapeDtypeStruct((), np.int32))
         self.step_shapes = pool.transfer.shapes(num_envs, self.observation_shape, self.observation_dtype)
 
     @property
@@ -380,19 +380,14 @@ class HostVectorEnv:
 
     def reset(self, key: jax.Array) -> HostEnvState:
         """A new slot of envs seeded by ``key`` (raw ``PRNGKey`` form)."""
-        obs, slot = jax.pure_callback(self.pool.reset, self._reset_shapes, key, vmap_method="broadcast_all")
+        obs, slot = jax.pure_callback(self.pool.reset, self.reset_shapes, key, vmap_method="broadcast_all")
         return HostEnvState(slot=slot, obs=obs)
 
-    def restart(self, state):
-        """A (seed-vmapped) training state restored in a new process, with new envs in new
-        slots, seeded by ``fold_in(key, RESTART_STREAM)`` of each seed's key, and no episode in
-        flight (jitted: call on the host)."""
-        def fresh(ts):
-            zeros = jnp.zeros_like(ts.episode_returns.true)
-            return ts.replace(env_state=self.reset(jax.random.fold_in(ts.key, RESTART_STREAM)),
-                              episode_returns=ts.episode_returns.replace(true=zeros, delayed=zeros))
-
-        return jax.jit(jax.vmap(fresh))(state)
+    def restart(self, key: jax.Array) -> HostEnvState:
+        """New envs in a new slot for a run restored in a new process, seeded by
+        ``fold_in(key, RESTART_STREAM)`` of its key (the trainer puts them in its state:
+        :func:`dcnjax.rl.trainer.with_new_envs`)."""
+        return self.reset(jax.random.fold_in(key, RESTART_STREAM))
 
     def actions(self, action: jax.Array) -> jax.Array:
         """The policy's actions as the host envs take them."""
@@ -442,7 +437,7 @@ class HostEvaluationEnv:
                                     num_actions=env.num_actions, action_size=env.action_size)
 
     def reset(self, key: jax.Array) -> HostEvaluationState:
-        obs, slot = jax.pure_callback(self.pool.renew, self.vector._reset_shapes, key, vmap_method="broadcast_all")
+        obs, slot = jax.pure_callback(self.pool.renew, self.vector.reset_shapes, key, vmap_method="broadcast_all")
         zeros = jnp.zeros((self.num_envs,), jnp.float32)
         return HostEvaluationState(slot=slot, obs=obs, reward=zeros, done=zeros, info={"true_reward": zeros})
 

@@ -206,3 +206,8 @@ def training_env(env: brax_envs.Env, num_envs: int) -> brax_envs.Env:
     validation.check_positive_int("num_envs", num_envs)
     env = brax_wrappers.AutoResetWrapper(NextObservationWrapper(env))
     return brax_wrappers.VmapWrapper(env, batch_size=num_envs)
+
+
+def evaluation_env(env: brax_envs.Env, num_envs: int) -> brax_envs.Env:
+    """``num_envs`` copies of the unbatched ``env`` (no auto-reset: each plays one episode)."""
+    return brax_wrappers.VmapWrapper(env, batch_size=num_envs)

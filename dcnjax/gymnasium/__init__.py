@@ -1,13 +1,14 @@
-"""φ_DCN shaping for any Gymnasium environment, on top of the method and the trainer's shaping
-state (docs/gymnasium.md).
+"""φ_DCN shaping for any Gymnasium environment, on top of the method's shaping step
+(:mod:`dcnjax.shaper`; docs/gymnasium.md).
 
 - :mod:`dcnjax.gymnasium.wrappers`: :class:`DCNShaping`, :class:`VectorDCNShaping`,
   :class:`DelayedReward` and the graph they share (:class:`GraphShaper`); their names are
   importable from here;
 - :mod:`dcnjax.gymnasium.sb3`: :class:`SB3VecDCNShaping` for a Stable-Baselines3 ``VecEnv``,
-  imported on first use (Stable-Baselines3 is needed only for it);
-- :mod:`dcnjax.gymnasium.mujoco`: a MuJoCo study's final policies played on Gymnasium's MuJoCo
-  v5 environments (``experiments/evaluate_gymnasium.py``).
+  imported on first use (Stable-Baselines3 is needed only for it).
+
+A MuJoCo study's final policies played on Gymnasium's MuJoCo v5 environments are a study's
+(:mod:`dcnjax.studies.gymnasium_mujoco`, ``experiments/evaluate_gymnasium.py``).
 """
 
 from dcnjax import _extras

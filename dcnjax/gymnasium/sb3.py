@@ -29,7 +29,7 @@ _extras.require("sb3", "dcnjax.gymnasium.sb3 (the Stable-Baselines3 wrapper)", "
 
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper  # noqa: E402
 
-from dcnjax.gymnasium.wrappers import GraphShaper, _vector_obs_dim
+from dcnjax.gymnasium.wrappers import GraphShaper, vector_obs_dim
 from dcnjax.shaping import ShapingConfig
 
 
@@ -40,7 +40,7 @@ class SB3VecDCNShaping(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, config: ShapingConfig | None = None, **kwargs):
         super().__init__(venv)
-        self.shaper = GraphShaper(_vector_obs_dim(venv.observation_space), venv.num_envs, config, **kwargs)
+        self.shaper = GraphShaper(vector_obs_dim(venv.observation_space), venv.num_envs, config, **kwargs)
         self._obs: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:

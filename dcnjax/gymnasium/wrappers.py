@@ -49,19 +49,16 @@ from __future__ import annotations
 import dataclasses
 import functools
 import warnings
-from typing import Any, Literal
+from typing import Literal
 
 import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from gymnasium.vector import AutoresetMode
 
-from dcnjax import graph as graph_lib, running_statistics, shaping as shaping_lib, validation
-from dcnjax import running_statistics as specs  # Brax's running statistics without Brax; specs.Array: its name there
-from dcnjax.rl import health, trainer
-from dcnjax.rl.advantages import gae
+from dcnjax import graph as graph_lib, running_statistics, shaper as shaper_lib, validation
+from dcnjax.returns import gae
 from dcnjax.shaping import ShapingConfig
 
 #: What F is multiplied by besides ``config.scale``: "returns" (the spread of the labelled nodes'
@@ -69,7 +66,7 @@ from dcnjax.shaping import ShapingConfig
 PotentialScale = float | Literal["returns"]
 
 
-def _window_returns(config: ShapingConfig, gamma: float, state: trainer.ShapingState, s, s_next, window):
+def _window_returns(config: ShapingConfig, gamma: float, state: shaper_lib.ShapingState, s, s_next, window):
     """Each transition's λ-return of the env's reward (λ = ``config.label_lambda``), whose
     values are the graph's shrunk mean returns at the nodes of s and s' (0 on an empty graph):
     the labels' return-to-go, bootstrapped at truncations and at the window's end."""
@@ -89,7 +86,7 @@ def _return_spread(config: ShapingConfig, graph: graph_lib.TransitionGraph) -> j
 
 
 @functools.partial(jax.jit, static_argnames=("config", "gamma", "potential_scale"))
-def refit(state: trainer.ShapingState, window: dict[str, jax.Array], fits: jax.Array, *, config: ShapingConfig,
+def refit(state: shaper_lib.ShapingState, window: dict[str, jax.Array], fits: jax.Array, *, config: ShapingConfig,
           gamma: float, potential_scale: PotentialScale):
     """One fit on a window of transitions, time-major ``(T, E, ...)`` arrays ``obs``,
     ``next_obs`` (true successors), ``reward``, ``terminated``, ``done`` and ``weight`` (0: a
@@ -100,37 +97,27 @@ def refit(state: trainer.ShapingState, window: dict[str, jax.Array], fits: jax.A
     ``skipped`` 1) and the fit's diagnostics."""
     weight = window["weight"]
     updated = running_statistics.update(state.graph_statistics, window["obs"], weights=weight,
-                                        std_min_value=trainer.FEATURE_STD_MIN)
-    statistics = trainer.graph_statistics(config, state, updated, fits + 1)  # fits 1 … N follow
-    normalize = functools.partial(running_statistics.normalize, mean_std=statistics, max_abs_value=trainer.FEATURE_CLIP)
+                                        std_min_value=shaper_lib.FEATURE_STD_MIN)
+    statistics = shaper_lib.graph_statistics(config, state, updated, fits + 1)  # fits 1 … N follow
+    normalize = functools.partial(running_statistics.normalize, mean_std=statistics, max_abs_value=shaper_lib.FEATURE_CLIP)
     s, s_next = normalize(window["obs"]), normalize(window["next_obs"])
     returns = _window_returns(config, gamma, state, s, s_next, window)
-    graph = graph_lib.add_transitions(state.graph, s, s_next, window["reward"], window["done"], returns, weight)
-    operator, pr = shaping_lib.graph_operator(graph, config, init=state.pagerank_pi)
-    params, opt_state, parts = shaping_lib.fit_network(
-        state.params, state.opt_state, shaping_lib.dcn_optimizer(config), graph, operator, config.dcn_steps, config)
-    beta = shaping_lib.node_potentials(params, graph, config, operator=(operator, pr))
-    scale = _return_spread(config, graph) if potential_scale == "returns" else potential_scale
-    node_phi = trainer.controlled_potential(config, state, scale * beta)
-    fitted = state.replace(graph=graph, graph_statistics=statistics, params=params, opt_state=opt_state,
-                           pagerank_pi=pr.pi, node_phi=node_phi)
+    scale = functools.partial(_return_spread, config) if potential_scale == "returns" else (lambda graph: potential_scale)
+    shaper = shaper_lib.make_shaper(config, gamma=gamma, potential_scale=scale)
+    batch = shaper_lib.Transitions(s, s_next, window["reward"], window["done"], window["terminated"], returns, weight)
+    step = shaper.update(state.replace(graph_statistics=statistics), batch, fits)
     # The trainer's health rule (dcnjax.rl.health): a window with a NaN/inf, or a fit that makes one
     # or leaves PageRank unconverged, is discarded whole, and the agent keeps the last Φ.
-    converged = pr.residual <= config.pagerank.tol if config.pagerank.solver == "power" else True
-    ok = health.all_finite(window, fitted) & converged
-    nodes, next_nodes = graph_lib.assign_nodes(graph, s), graph_lib.assign_nodes(graph, s_next)
-    F = config.scale * shaping_lib.shaping_reward(node_phi[nodes], node_phi[next_nodes], gamma, window["terminated"])
-    kept = (weight > 0).reshape(-1)
-    flat_nodes = nodes.reshape(-1)
-    metrics = trainer.shaping_statistics(
-        config, graph, node_phi, jnp.where(kept, flat_nodes, flat_nodes[jnp.argmax(kept)]), parts, pr)
+    ok = validation.all_finite(window) & jnp.all(jnp.stack(list(step.ok.values())))
+    metrics = dict(step.stats)
     metrics.update(
-        potential_scale=jnp.asarray(scale, jnp.float32),
-        shaping_to_reward_std=_masked_std_ratio(F.reshape(-1), window["reward"].reshape(-1), kept),
-        transitions=graph.num_transitions,
+        potential_scale=jnp.asarray(scale(step.state.graph), jnp.float32),
+        shaping_to_reward_std=_masked_std_ratio(step.F.reshape(-1), window["reward"].reshape(-1),
+                                                (weight > 0).reshape(-1)),
+        transitions=step.state.graph.num_transitions,
         skipped=(~ok).astype(jnp.float32),
     )
-    return health.select(ok, fitted, state), metrics
+    return jax.tree.map(lambda new, old: jnp.where(ok, new, old), step.state, state), metrics
 
 
 def _masked_std_ratio(x: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array:
@@ -144,16 +131,16 @@ def _masked_std_ratio(x: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 @jax.jit
-def potentials(state: trainer.ShapingState, obs: jax.Array) -> jax.Array:
+def potentials(state: shaper_lib.ShapingState, obs: jax.Array) -> jax.Array:
     """Φ of each row of ``obs``, read at its node (states normalised as the graph's)."""
-    s = running_statistics.normalize(obs, state.graph_statistics, max_abs_value=trainer.FEATURE_CLIP)
+    s = running_statistics.normalize(obs, state.graph_statistics, max_abs_value=shaper_lib.FEATURE_CLIP)
     return state.node_phi[graph_lib.assign_nodes(state.graph, s)]
 
 
 @dataclasses.dataclass(frozen=True)
 class HostPotential:
     """:func:`potentials` in numpy, for one fit's state: the graph's normalisation
-    (``(s − mean) / std`` clipped to ±``trainer.FEATURE_CLIP``), its node assignment (simhash
+    (``(s − mean) / std`` clipped to ±``shaper_lib.FEATURE_CLIP``), its node assignment (simhash
     ``Σ_k 2^k [s · w_k > 0]`` or the nearest centroid) and Φ at every node, copied to the host
     once per fit, so that a step costs no device call."""
 
@@ -164,7 +151,7 @@ class HostPotential:
     node_phi: np.ndarray
 
     @classmethod
-    def of(cls, state: trainer.ShapingState) -> "HostPotential":
+    def of(cls, state: shaper_lib.ShapingState) -> "HostPotential":
         graph, statistics = state.graph, state.graph_statistics
         return cls(np.asarray(statistics.mean, np.float32), np.asarray(statistics.std, np.float32),
                    np.asarray(graph.anchors, np.float32), graph.assignment == "centroids",
@@ -172,7 +159,7 @@ class HostPotential:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Φ of each row of ``obs`` ``(..., obs_dim)``."""
-        s = np.clip((np.asarray(obs, np.float32) - self.mean) / self.std, -trainer.FEATURE_CLIP, trainer.FEATURE_CLIP)
+        s = np.clip((np.asarray(obs, np.float32) - self.mean) / self.std, -shaper_lib.FEATURE_CLIP, shaper_lib.FEATURE_CLIP)
         if self.centroids:
             nodes = np.argmin(np.sum(self.anchors**2, axis=-1) - 2.0 * s @ self.anchors.T, axis=-1)
         else:
@@ -249,10 +236,10 @@ class GraphShaper:
         self.device = fit_device(device)
         with jax.default_device(self.device):
             k_graph, k_dcn = jax.random.split(jax.random.key(seed))
-            statistics = running_statistics.init_state(specs.Array((obs_dim,), jnp.float32))
+            statistics = running_statistics.init_state(running_statistics.Array((obs_dim,), jnp.float32))
             # As arrays (Brax's statistics hold a Python float), so that every fit's state has the
             # first one's types and the fits share one program.
-            state = trainer.new_shaping_state(config, k_graph, k_dcn, statistics, shaping_lib.dcn_optimizer(config))
+            state = shaper_lib.make_shaper(config, gamma=self.gamma).init(k_graph, k_dcn, statistics)
             self.state = jax.device_put(jax.tree.map(jnp.asarray, state), self.device)
         self._host = HostPotential.of(self.state)
         self._cached = (np.full((num_envs, obs_dim), np.nan, np.float32), np.zeros(num_envs, np.float32))  # s', Φ(s')
@@ -328,7 +315,8 @@ class GraphShaper:
         return record
 
 
-def _vector_obs_dim(space: gymnasium.Space) -> int:
+def vector_obs_dim(space: gymnasium.Space) -> int:
+    """The size of a space's vector observations (the graph's states), or a ValueError saying how to get them."""
     if not (isinstance(space, gymnasium.spaces.Box) and len(space.shape) == 1):
         raise ValueError(f"the shaping's graph needs vector (Box) observations, got {space}; flatten them first "
                          "(gymnasium.wrappers.FlattenObservation)")
@@ -345,7 +333,7 @@ class VectorDCNShaping(gymnasium.vector.VectorWrapper):
     def __init__(self, env: gymnasium.vector.VectorEnv, config: ShapingConfig | None = None, **kwargs):
         super().__init__(env)
         self.autoreset_mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
-        self.shaper = GraphShaper(_vector_obs_dim(env.single_observation_space), env.num_envs, config, **kwargs)
+        self.shaper = GraphShaper(vector_obs_dim(env.single_observation_space), env.num_envs, config, **kwargs)
         self._obs = None
         self._resetting = np.zeros(env.num_envs, bool)
 
@@ -387,7 +375,7 @@ class DCNShaping(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
             kwargs["device"] = device_name(kwargs["device"])
         gymnasium.utils.RecordConstructorArgs.__init__(self, config=config, **kwargs)  # env.spec can remake it
         gymnasium.Wrapper.__init__(self, env)
-        self.shaper = GraphShaper(_vector_obs_dim(env.observation_space), 1, config, **kwargs)
+        self.shaper = GraphShaper(vector_obs_dim(env.observation_space), 1, config, **kwargs)
         self._obs = None
 
     def reset(self, *, seed=None, options=None):

@@ -20,7 +20,7 @@ from their shared :func:`template`; each run reads its own :class:`Arm`:
   pays (a delay-1 run in a delayed program);
 - ``constant_potential``: shape with a constant Φ (``shaping.potential_control="constant"``, the
   negative control of a shaping method: the mean of its network's Φ at every state,
-  :func:`dcnjax.rl.trainer.controlled_potential`);
+  :func:`dcnjax.shaper.controlled_potential`);
 - ``gae_lambda``: the λ of the GAE advantages A the run's PPO learns from (a plain-PPO run of
   another λ, say λ = 1, the textbook fix for a delayed reward). Shaping runs of one program share
   their λ (their labels and A_Φ read the template's); only plain-PPO runs may differ in it.
@@ -101,7 +101,7 @@ def template(configs: Sequence[TrainConfig]) -> TrainConfig:
     """The config one program of ``configs`` is built from: their shaping settings (operator
     and δ of the first shaping run; each run's own come from its :class:`Arm`; the potential
     control ``"constant"`` if some run's is, and then each run's arm says whether its Φ is
-    constant, :func:`dcnjax.rl.trainer.constant_by_arm`), its GAE λ (the shaping runs', which
+    constant, :func:`dcnjax.shaper.constant_of`), its GAE λ (the shaping runs', which
     they share), and their delay (the delayed one, if some runs are undelayed). ``ValueError``
     if they cannot share one: if they differ in any other setting, or in the delay beyond some
     runs' being undelayed."""

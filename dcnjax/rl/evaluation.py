@@ -18,14 +18,8 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from brax.envs.wrappers import training as brax_wrappers
 
 from dcnjax.rl.policy import ActorCritic
-
-
-def evaluation_env(env, num_envs: int):
-    """``num_envs`` copies of the unbatched ``env`` (no auto-reset: each plays one episode)."""
-    return brax_wrappers.VmapWrapper(env, batch_size=num_envs)
 
 
 def evaluate(
@@ -33,7 +27,7 @@ def evaluate(
 ) -> tuple[jax.Array, jax.Array]:
     """Mean and std over ``eval_env``'s environments of one episode's undelayed return.
 
-    ``eval_env`` is :func:`evaluation_env`'s; an episode ends at its first ``done`` (a
+    ``eval_env`` is :func:`dcnjax.envs.mujoco.evaluation_env`'s (or a host env's); an episode ends at its first ``done`` (a
     termination or the time limit), and steps after it add nothing. The loop stops when every
     episode has ended, or after ``max_steps`` steps.
     """

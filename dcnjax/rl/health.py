@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dcnjax.validation import all_finite  # noqa: F401 (the in-program check, re-exported)
+
 #: Checked quantities, in the order of their bits in the ``nonfinite`` mask — also the order
 #: in which a bad value propagates through an iteration, so the first set bit is the cause.
 QUANTITIES: tuple[str, ...] = (
@@ -40,14 +42,6 @@ POLICIES: tuple[str, ...] = ("skip", "stop")
 
 class NumericalError(FloatingPointError):
     """A run stopped on a non-finite quantity (``on_nonfinite="stop"``)."""
-
-
-def all_finite(*trees: Any) -> jax.Array:
-    """True (a scalar bool array) when every inexact leaf of ``trees`` is finite."""
-    leaves = [x for t in trees for x in jax.tree.leaves(t) if jnp.issubdtype(jnp.result_type(x), jnp.inexact)]
-    if not leaves:
-        return jnp.asarray(True)
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
 def mask(ok: Mapping[str, jax.Array]) -> jax.Array:

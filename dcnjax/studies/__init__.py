@@ -2,7 +2,8 @@
 
 - :mod:`~dcnjax.studies.mujoco`: the delayed-reward MuJoCo study (``experiments/mujoco_delayed.py``),
   and the study machinery the Atari one shares; :mod:`~dcnjax.studies.atari`: the Atari study
-  (``experiments/atari.py``);
+  (``experiments/atari.py``); :mod:`~dcnjax.studies.gymnasium_mujoco`: a MuJoCo study's final
+  policies played on Gymnasium's MuJoCo v5 tasks (``experiments/evaluate_gymnasium.py``);
 - :mod:`~dcnjax.studies.runs`, :mod:`~dcnjax.studies.checkpoint`,
   :mod:`~dcnjax.studies.compilation`: resumable chunked runs, orbax checkpoints, parallel
   ahead-of-time compilation; :mod:`~dcnjax.studies.archive`: a study's folder as one archive, to

@@ -148,7 +148,7 @@ def study_programs(args: AtariArgs, todo: dict, seeds: list[int], out: Path):
         trackers[game, method] = study.Progress(cfg.num_iterations, len(seeds), cfg.batch_size, label, args.progress)
         resumable[game, method] = runs.ResumableRun(
             cfg, seeds, out / "checkpoints" / f"{game}-{method}", args.checkpoint_every,
-            progress=trackers[game, method], env=env, meta={"program": label}, restart=env.restart,
+            progress=trackers[game, method], env=env, meta={"program": label},
         )
     return trackers, resumable
 

@@ -15,6 +15,7 @@ and the newest checkpoint on disk stays the last good one.
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -52,9 +53,8 @@ class ResumableRun:
     they use. Default: every run is ``config``'s own method.
 
     ``restart(state) -> state`` mends a state restored from a checkpoint written by another
-    process: host envs (:mod:`dcnjax.envs.host`) restart their episodes there (default: the
-    trainer's host env's own ``restart``), and the shaping's episode buffers are emptied with
-    them (:func:`dcnjax.rl.trainer.without_episodes_in_flight`).
+    process (default, for a host env: :func:`dcnjax.rl.trainer.with_new_envs`: new envs, no
+    episode in flight, the shaping's episode buffers emptied).
     """
 
     def __init__(
@@ -86,9 +86,9 @@ class ResumableRun:
         self.keys = trainer.seed_keys(self.seeds)
         self.run_s = 0.0  # seconds of training so far, set by execute
         host = getattr(self.trainer.env, "batched", False)  # a host vector env (dcnjax.envs.host)
-        env_restart = restart if restart is not None or not host else self.trainer.env.restart
-        self.restart = None if env_restart is None else (
-            lambda state: trainer.without_episodes_in_flight(env_restart(state)))
+        if restart is None and host:
+            restart = functools.partial(trainer.with_new_envs, env=self.trainer.env)
+        self.restart = restart
         self._init = jax.jit(jax.vmap(self.trainer.init))
         self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
 

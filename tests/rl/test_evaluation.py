@@ -57,7 +57,7 @@ def expected_returns(lives, a, limit):
 @pytest.mark.parametrize("limit", [100, 5])  # episodes end by termination / some by the time limit
 def test_evaluate_sums_the_undelayed_return_of_one_episode_per_env(limit):
     env = envs.DelayedRewardWrapper(EpisodeWrapper(Lifetimes(), limit, action_repeat=1), delay=3)
-    eval_env = evaluation.evaluation_env(env, 64)
+    eval_env = envs.evaluation_env(env, 64)
     key = jax.random.PRNGKey(3)
     lives = np.asarray(jax.vmap(Lifetimes().reset)(jax.random.split(key, 64)).obs[:, 1])
     assert len(set(lives)) > 4  # the envs really differ
@@ -69,7 +69,7 @@ def test_evaluate_sums_the_undelayed_return_of_one_episode_per_env(limit):
 
 
 def test_evaluate_stops_at_max_steps_and_needs_a_deterministic_action():
-    env = evaluation.evaluation_env(envs.DelayedRewardWrapper(EpisodeWrapper(Lifetimes(), 1000, action_repeat=1), 1), 4)
+    env = envs.evaluation_env(envs.DelayedRewardWrapper(EpisodeWrapper(Lifetimes(), 1000, action_repeat=1), 1), 4)
     mean, _ = evaluation.evaluate(env, constant_actor(0.0), None, None, jax.random.PRNGKey(0), max_steps=2)
     lives = np.asarray(jax.vmap(Lifetimes().reset)(jax.random.split(jax.random.PRNGKey(0), 4)).obs[:, 1])
     assert mean == pytest.approx(expected_returns(lives, 0.0, 2).mean())

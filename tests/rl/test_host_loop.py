@@ -76,13 +76,13 @@ def test_a_run_restored_mid_way_in_a_new_pool_restarts_its_games_and_trains_on(t
     the restart makes new ones, which then take exactly the 2 remaining iterations' steps."""
     cfg = config_lib.replace(CONFIG, total_steps=4 * 16 * 4, shaping={"graph_nodes": 64})
     first = atari.host_env("breakout", cfg.num_envs, SETTINGS)
-    run = runs_lib.ResumableRun(cfg, [0], tmp_path, 2, env=first, restart=first.restart)
+    run = runs_lib.ResumableRun(cfg, [0], tmp_path, 2, env=first)
     programs = compilation.compile_all(run.lower(), workers=1)
     state, metrics = programs["run"].executable(programs["init"].executable(run.keys, run.arms), jnp.asarray(0, jnp.int32))
     run.checkpointer.save(2, state, {k: np.asarray(v) for k, v in metrics.items()}, {"run_s": 0.0})
     run.close()
     second = atari.host_env("breakout", cfg.num_envs, SETTINGS)
-    resumed = runs_lib.ResumableRun(cfg, [0], tmp_path, 2, env=second, restart=second.restart)
+    resumed = runs_lib.ResumableRun(cfg, [0], tmp_path, 2, env=second)
     state, history = resumed.execute()  # its own programs, which call its own pool
     resumed.close()
     assert second.pool.steps == [2 * cfg.unroll_length] and first.pool.steps == [2 * cfg.unroll_length]

@@ -169,7 +169,9 @@ def test_a_restored_run_in_the_reference_recipe_starts_no_episode_on_a_lost_one(
     jax.tree.map(np.testing.assert_array_equal, (restarted.shaping.params, restarted.shaping.graph.features, restarted.params),
                  (state.shaping.params, state.shaping.graph.features, state.params))
     assert not np.array_equal(restarted.env_state.slot, state.env_state.slot)  # new envs
-    np.testing.assert_array_equal(run.trainer.env.restart(state).shaping.graph.length, lengths)
+    fresh_envs = jax.jit(jax.vmap(run.trainer.env.restart))(state.key)  # the envs' restart alone: new slots
+    assert not np.array_equal(fresh_envs.slot, state.env_state.slot)
+    np.testing.assert_array_equal(state.replace(env_state=fresh_envs).shaping.graph.length, lengths)
     run.close()
     # our recipe's shaping state holds no episode buffer: nothing to empty
     ours = jax.vmap(trainer.make_trainer(CONFIG, env=recorded_env()).init)(run.keys)

@@ -1,4 +1,4 @@
-"""A study's final policies on Gymnasium (dcnjax.gymnasium.mujoco, experiments/evaluate_gymnasium.py):
+"""A study's final policies on Gymnasium (dcnjax.studies.gymnasium_mujoco, experiments/evaluate_gymnasium.py):
 configs and study flags read back from JSON; the mapped envs' observation layouts equal
 Gymnasium's (and humanoid's do not); a tiny study's checkpointed policies restored exactly and
 played on InvertedPendulum-v5; the refusals. One study is trained for the module."""
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces as gym_spaces
 
-from dcnjax.gymnasium import mujoco as gm
+from dcnjax.studies import gymnasium_mujoco as gm
 from dcnjax.rl import arms, trainer
 from dcnjax.rl.config import PRESETS, from_dict, replace
 from dcnjax.studies import mujoco as study

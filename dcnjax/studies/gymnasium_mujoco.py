@@ -310,7 +310,7 @@ def report(records: list[dict], delay: int, unmapped: list[str], args: EvaluateA
         f"gymnasium {versions['gymnasium']}, mujoco {versions['mujoco']}; {args.episodes} episodes a policy "
         f"(seeds {args.seed}…{args.seed + args.episodes - 1}), deterministic action, Gymnasium's reward, undelayed; "
         "MJX: the study's final return. The layouts match, the physics and rewards are each library's own "
-        "(dcnjax.gymnasium.mujoco).\n",
+        "(dcnjax.studies.gymnasium_mujoco).\n",
         "| env | method | Gymnasium | seeds | MJX mean | MJX IQM | Gymnasium mean | Gymnasium IQM | Gymnasium / MJX |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
