@@ -7,6 +7,7 @@ simulated by a meta-path finder that refuses to find it (the packages are instal
 """
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -141,3 +142,29 @@ def test_every_extra_named_is_one_of_pyproject():
     assert {"all", "test"} <= set(extras) and "dcnjax[all]" in extras["test"]
     named = {e for spec in extras["all"] for e in spec.partition("[")[2].rstrip("]").split(",")}
     assert named == set(extras) - {"all", "test"}
+
+
+# ---- the README's example (issue 51: it runs as written, and loads none of the extras) --------------
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def example() -> str:
+    """The README's ``python`` block (there is exactly one)."""
+    blocks = re.findall(r"^```python\n(.*?)^```$", README.read_text(), flags=re.M | re.S)
+    assert len(blocks) == 1, f"the README holds {len(blocks)} python blocks, not one"
+    return blocks[0]
+
+
+def test_the_readme_holds_one_example_of_the_shaper():
+    code = example()
+    assert "dcnjax.make_shaper(" in code and "dcnjax.Transitions(" in code and "+ step.F" in code
+    assert code.rstrip().splitlines()[-1].startswith("assert ")
+
+
+@pytest.mark.slow
+def test_the_readme_example_runs_and_loads_no_package_of_the_extras():
+    # The example's last line asserts F finite and every transition in G; loaded_after fails on
+    # a non-zero exit, and gives the extras' packages left in sys.modules.
+    code = example() + "\nassert 0 < float(step.stats['potential_return_spearman']) <= 1 and all(step.ok.values())\n"
+    assert loaded_after(code) == set()
