@@ -49,10 +49,11 @@ def read_inputs(paths: tuple[Path, ...]) -> list[tuple[Path, list[dict]]]:
     for a missing or empty one."""
     out = []
     for path in paths:
-        file = records.stored(path / "results.jsonl" if path.is_dir() else path)
-        if file is None:
-            raise cli.fail(f"{path}: no results.jsonl (nor results.jsonl.xz)")
-        found = records.read_records(file)
+        file = path / "results.jsonl" if path.is_dir() else path
+        if not records.has_records(file):
+            raise cli.fail(f"{path}: no results.jsonl (nor results.jsonl.xz, nor results.final.jsonl)")
+        file = records.stored(file) or records.final_path(file)
+        found = records.read_records(file, per_iteration=False)  # the full records where they are, else the final ones
         if not found:
             raise cli.fail(f"{file} holds no records")
         out.append((file, found))
@@ -91,7 +92,7 @@ def parts_table(parts: list[tuple[Path, list[dict]]]) -> str:
         total += run_s
         unique = lambda key: ", ".join(dict.fromkeys(str(r.get(key)) for r in runs))
         lines.append(
-            f"| {file.parent.name if file.name.startswith('results.jsonl') else file.name} | {unique('env')} | {unique('method')} | "
+            f"| {file.parent.name if file.name.startswith(('results.jsonl', 'results.final.jsonl')) else file.name} | {unique('env')} | {unique('method')} | "
             f"{len({r['seed'] for r in runs})} | {unique('device')} | {unique('commit')} | "
             f"{run_s:.0f} | {sum(t['compile_s'] for t in timings):.0f} |")
     return "\n".join(lines) + f"\n\nRun time of all parts together: {total:.0f} s ({total / 3600:.2f} h).\n"

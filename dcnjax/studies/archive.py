@@ -3,6 +3,7 @@
     python -m dcnjax.studies.archive pack FOLDER TARGET.tar.gz     # what --resume needs, a few MB
     python -m dcnjax.studies.archive unpack TARGET.tar.gz INTO     # gives INTO/<FOLDER's name>
     python -m dcnjax.studies.archive compress FOLDER               # its records as results.jsonl.xz
+    python -m dcnjax.studies.archive restore [LISTING]             # the full records back from git
 
 A study folder (``experiments/mujoco_delayed.py --out FOLDER``) holds ``results.jsonl``,
 ``study.json`` and, while unfinished, ``checkpoints/<program>/<step>/`` (orbax, one folder a
@@ -13,11 +14,16 @@ is left out; packing beside a running study is safe), and none once ``table.md``
 finished. The GPU queue (``experiments/gpu_queue.py``) and long CPU studies that outlive a session
 (``experiments/results/table3_v5/run.sh``) commit such archives. ``compress`` makes a finished
 study's records file ``results.jsonl.xz`` (:func:`dcnjax.studies.records.compress`: about 4×
-smaller; every reader takes it where ``results.jsonl`` would be), before it is committed.
+smaller; every reader takes it where ``results.jsonl`` would be), and its final records
+``results.final.jsonl`` beside it (:func:`dcnjax.studies.records.write_final`), before it is committed.
+
+Main's tree keeps the final records; the full ones live in main's history (``restore``,
+``experiments/results/README.md``).
 """
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import tarfile
 from pathlib import Path
@@ -72,12 +78,43 @@ def compress_records(folder: Path) -> list[Path]:
     folder = Path(folder)
     if not (folder / "table.md").exists():
         raise ValueError(f"{folder} is not a finished study (no table.md): its records are still written")
-    return [records.compress(f) for f in sorted(folder.rglob("results.jsonl"))]
+    packed = [records.compress(f) for f in sorted(folder.rglob("results.jsonl"))]
+    return packed + [records.write_final(f) for f in packed]
+
+
+#: The listing of the full records that main's tree no longer holds: ``COMMIT PATH`` a line
+#: (``#`` comments), each path as committed at that commit of main's history.
+LISTING = Path("experiments/results/full_records.txt")
+
+
+def restore(listing: Path = LISTING, root: Path = Path(".")) -> list[Path]:
+    """Write each file of ``listing`` under ``root`` (the repository's root) as its commit holds it
+    (``git show COMMIT:PATH``), leaving git's index alone; returns the files written."""
+    listing, root = Path(listing), Path(root)
+    out = []
+    for line in listing.read_text(encoding="utf-8").splitlines():
+        if not line.strip() or line.startswith("#"):
+            continue
+        commit, path = line.split(maxsplit=1)
+        data = subprocess.run(["git", "show", f"{commit}:{path}"], cwd=root, capture_output=True, check=True).stdout
+        (root / path).parent.mkdir(parents=True, exist_ok=True)
+        (root / path).write_bytes(data)
+        out.append(root / path)
+    return out
 
 
 def main(argv: list[str]) -> int:
     usage = ("usage: python -m dcnjax.studies.archive pack FOLDER TARGET.tar.gz | unpack ARCHIVE INTO "
-             "| compress FOLDER")
+             "| compress FOLDER | restore [LISTING]")
+    if argv[:1] == ["restore"] and len(argv) <= 2:
+        try:
+            written = restore(Path(argv[1]) if len(argv) == 2 else LISTING)
+        except (OSError, subprocess.CalledProcessError) as e:
+            print(f"restore: {getattr(e, 'stderr', b'').decode().strip() or e} (run it in the repository's root)",
+                  file=sys.stderr)
+            return 1
+        print(f"{len(written)} files restored from git ({sum(p.stat().st_size for p in written) / 2**20:.1f} MiB)")
+        return 0
     if not ((len(argv) == 3 and argv[0] in ("pack", "unpack")) or (len(argv) == 2 and argv[0] == "compress")):
         print(usage, file=sys.stderr)
         return 2

@@ -180,7 +180,7 @@ def load_policies(study_dir: Path, env_names: tuple[str, ...] | None = None) -> 
     args, seeds = study.load_args(Path(study_dir))
     configs = {key: cfg for key, cfg in study.check_flags(args).items() if env_names is None or key[0] in env_names}
     results = Path(study_dir) / "results.jsonl"
-    recorded = {records_lib.run_key(r): r for r in (records_lib.read_records(results) if records_lib.stored(results) else [])}
+    recorded = {records_lib.run_key(r): r for r in (records_lib.read_records(results, per_iteration=False) if records_lib.has_records(results) else [])}
     out = []
     for keys in study.programs_of(args, configs):
         name = study.program_name(keys, args.config.delay)

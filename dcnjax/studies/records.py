@@ -80,11 +80,81 @@ def stored(path: Path) -> Path | None:
     return None
 
 
-def read_records(path: Path) -> list[dict]:
-    """The records of the JSON-lines file ``path``, or of its compressed form (:func:`stored`)."""
+#: A record's per-iteration fields: arrays of one value per training iteration (``metrics`` is a
+#: dict of them). A final record (:func:`final_record`) keeps everything else of its record: the
+#: config, seed, final and last-100 returns, the evaluations (a few points: the evaluation curve
+#: and its area), the diagnostics' summaries, the timing and the provenance.
+PER_ITERATION: tuple[str, ...] = ("metrics", "true_returns", "delayed_returns", "env_steps")
+
+#: The command that brings the full per-iteration records back into the working tree, each from
+#: the commit of main's history that last held it (``experiments/results/full_records.txt``, a
+#: line ``COMMIT PATH`` each; :func:`dcnjax.studies.archive.restore`). Run in the repository's root.
+RESTORE = "python -m dcnjax.studies.archive restore"
+
+
+def final_path(path: Path) -> Path:
+    """The final records file beside the records file ``path``: ``results.jsonl`` (or
+    ``results.jsonl.xz``) → ``results.final.jsonl``."""
+    path = Path(path)
+    name = path.name.removesuffix(COMPRESSED).removesuffix(".jsonl")
+    return path.with_name(name + ".final.jsonl")
+
+
+def final_record(record: dict) -> dict:
+    """``record`` without its per-iteration arrays (:data:`PER_ITERATION`), each kept as its last
+    value under ``last`` (``last["env_steps"]``, ``last["metrics.recent_return"]``, ...), so that
+    every table of final values reads the same from it (:func:`last`)."""
+    out = {k: v for k, v in record.items() if k not in PER_ITERATION}
+    arrays = {k: record[k] for k in PER_ITERATION[1:] if k in record}
+    arrays.update({f"metrics.{k}": v for k, v in record.get("metrics", {}).items()})
+    out["last"] = {k: (_jsonable_scalar(v[-1]) if len(v) else None) for k, v in arrays.items()}
+    return out
+
+
+def last(record: dict, name: str):
+    """The last value of the per-iteration array ``name`` (``env_steps``, ``metrics.recent_return``)
+    of a full record or a final one (:func:`final_record`); None if it has none."""
+    if "last" in record and name in record["last"]:
+        return record["last"][name]
+    arrays = record.get("metrics", {}) if name.startswith("metrics.") else record
+    values = arrays.get(name.removeprefix("metrics."))
+    return values[-1] if values is not None and len(values) else None
+
+
+def _jsonable_scalar(x):
+    return x.item() if isinstance(x, (np.ndarray, np.generic)) else x
+
+
+def write_final(path: Path) -> Path:
+    """Write the final records (:func:`final_record`) of the records file ``path`` (plain or
+    compressed) beside it (:func:`final_path`); returns that file."""
+    target = final_path(path)
+    write_atomic(target, "".join(json.dumps(final_record(r), default=_jsonable) + "\n" for r in read_records(path)))
+    return target
+
+
+def has_records(path: Path) -> bool:
+    """Whether the records file ``path`` is kept in full (:func:`stored`) or as final records."""
+    return stored(path) is not None or final_path(path).is_file()
+
+
+def read_records(path: Path, *, per_iteration: bool = True) -> list[dict]:
+    """The records of the JSON-lines file ``path``, or of its compressed form (:func:`stored`).
+
+    Without ``per_iteration`` (a table of final values), where neither is in the working tree,
+    the final records beside it (:func:`final_path`). A full record's per-iteration arrays are in
+    the repository's history, not in main's tree: a reader that needs them and finds only the
+    final records fails, naming the command that gets them back (:data:`RESTORE`)."""
     found = stored(path)
     if found is None:
-        raise FileNotFoundError(f"no records at {path} (nor {Path(path).name + COMPRESSED})")
+        final = final_path(path)
+        if final.is_file() and not per_iteration:
+            found = final
+        elif final.is_file():
+            raise FileNotFoundError(f"{path}: only its final records ({final.name}) are in the tree, without the "
+                                    f"per-iteration arrays; get the full records back with: {RESTORE}")
+        else:
+            raise FileNotFoundError(f"no records at {path} (nor {Path(path).name + COMPRESSED}, nor {final.name})")
     opener = lzma.open if found.name.endswith(COMPRESSED) else open
     with opener(found, "rt", encoding="utf-8") as f:
         return [json.loads(line) for line in f if line.strip()]

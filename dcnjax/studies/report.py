@@ -21,6 +21,7 @@ import numpy as np
 
 from dcnjax.envs.native_mujoco import is_native
 from dcnjax.studies import figures, published as published_lib, tables
+from dcnjax.studies import records as records_lib
 from dcnjax.studies.records import write_atomic
 
 #: What a reader must know before setting our numbers beside any published on Gym's MuJoCo.
@@ -149,10 +150,14 @@ def write(out: Path, records: list[dict], *, title: str, header: str, ablations:
              + (f"\n{footer.strip()}\n" if footer else ""))
     out = Path(out)
     write_atomic(out / "table.md", text)
-    figures.plot_curves(main, out / "curves.png")
-    if extra:
-        figures.plot_curves(beside + extra, out / "ablations.png")
-    if shaped:
-        figures.plot_diagnostics(everything, out / "diagnostics.png")
+    if any("true_returns" not in r for r in everything):  # final records (records.final_record): no curves to draw
+        print(f"figures left as they are: drawn from the full records, which are not in the tree; get them with: "
+              f"{records_lib.RESTORE}")
+    else:
+        figures.plot_curves(main, out / "curves.png")
+        if extra:
+            figures.plot_curves(beside + extra, out / "ablations.png")
+        if shaped:
+            figures.plot_diagnostics(everything, out / "diagnostics.png")
     print("final return (last evaluation):\n" + table + diagnostics)
     return table

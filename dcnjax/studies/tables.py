@@ -10,7 +10,7 @@ from collections import Counter, defaultdict
 import numpy as np
 
 from dcnjax.rl import diagnostics, evaluation
-from dcnjax.studies import stats
+from dcnjax.studies import records as records_lib, stats
 from dcnjax.studies.records import flatten
 
 #: Display names of the methods, in table order.
@@ -132,8 +132,8 @@ def score(record: dict, field: str = "final_return") -> float:
         returns = record.get("eval_returns") or []
         return float(np.mean(returns)) if returns else float("nan")
     if field == "last100_return" and field not in record:  # a record older than the score
-        recent = record.get("metrics", {}).get("recent_return")
-        return float(recent[-1]) if recent else float("nan")
+        recent = records_lib.last(record, "metrics.recent_return")
+        return float(recent) if recent is not None else float("nan")
     if field not in SCORES:
         raise ValueError(f"unknown score {field!r}; valid: {', '.join(SCORES)}")
     return float(record[field])
@@ -225,7 +225,7 @@ def results_table(records: list[dict], field: str = "final_return") -> str:
             finals = finite_scores(runs, field)  # a seed that finished no episode has no return
             row += [estimate_cell(finals, "mean"), estimate_cell(finals, "iqm")] if finals.size else ["–", "–"]
             seeds.add(finals.size)
-            budget.add(runs[0]["env_steps"][-1])
+            budget.add(records_lib.last(runs[0], "env_steps"))
         row += ["/".join(map(str, sorted(seeds))), "/".join(f"{int(b):,}" for b in sorted(budget))]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"

@@ -211,3 +211,18 @@ def test_controls_trained_beside_the_methods_are_tabled_as_ablations(tmp_path):
     assert "P(φ_DCN > φ_DCN · shaping.potential_control=constant)" in section(b, "## The seed's claims", "## The delay gap")
     # The controls are not main arms: the main table has no column of theirs.
     assert "## Ablations" in b and section(b, "# ", "## Probability").count("gae_lambda") == 0
+
+
+def test_the_final_records_alone_make_the_same_table(tmp_path, capsys):
+    write_parts(tmp_path)
+    parts = ("hopper", "walker2d", "mu", "constant", "shuffled", "lambda1")
+    argv = lambda out: [tmp_path / "hopper", tmp_path / "walker2d", "--ablations",
+                        *(tmp_path / p for p in parts[2:]), "--out", out]
+    merge(tmp_path, *argv(tmp_path / "full"))
+    for part in parts:  # the full records moved out of the tree, their final records left
+        records_lib.write_final(tmp_path / part / "results.jsonl")
+        (tmp_path / part / "results.jsonl").unlink()
+    merge(tmp_path, *argv(tmp_path / "final"))
+    assert "figures left as they are" in capsys.readouterr().out
+    assert (tmp_path / "final" / "table.md").read_text() == (tmp_path / "full" / "table.md").read_text()
+    assert not list((tmp_path / "final").glob("*.png"))

@@ -57,3 +57,20 @@ def test_a_finished_studys_records_are_compressed_and_an_unfinished_ones_refused
     assert sorted(p.relative_to(folder).as_posix() for p in folder.rglob("results.jsonl*")) == [
         "part/results.jsonl.xz", "results.jsonl.xz"]
     assert records.read_records(folder / "part" / "results.jsonl") == [{"seed": 1}]
+
+
+def test_restore_brings_files_back_from_the_commits_listed(tmp_path, capsys):
+    import subprocess
+    git = lambda *a: subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *a], cwd=tmp_path,
+                                    check=True, capture_output=True, text=True).stdout.strip()
+    git("init", "-q")
+    (tmp_path / "study").mkdir()
+    (tmp_path / "study" / "results.jsonl.xz").write_bytes(b"\xfd7zXZ\x00full")
+    git("add", ".")
+    git("commit", "-qm", "full")
+    commit = git("rev-parse", "HEAD")
+    git("rm", "-q", "study/results.jsonl.xz")
+    (tmp_path / "full_records.txt").write_text(f"# commit path\n{commit} study/results.jsonl.xz\n")
+    assert archive.restore(tmp_path / "full_records.txt", tmp_path) == [tmp_path / "study" / "results.jsonl.xz"]
+    assert (tmp_path / "study" / "results.jsonl.xz").read_bytes() == b"\xfd7zXZ\x00full"
+    assert git("ls-files") == ""  # git's index left alone: the restored file is not tracked again

@@ -110,3 +110,35 @@ def test_records_compressed_at_rest_read_back_identical_where_the_plain_file_was
     records_lib.append_records(path, [{"env": "walker2d", "seed": 9}])
     assert path.exists() and not packed.exists()
     assert records_lib.read_records(path) == plain + [{"env": "walker2d", "seed": 9}]
+
+
+def test_final_records_keep_all_but_the_per_iteration_arrays_and_read_where_the_full_ones_are_gone(tmp_path):
+    path = tmp_path / "results.jsonl"
+    full = [{"env": "hopper", "seed": s, "final_return": 10.0 + s, "eval_returns": [1.0, 2.0], "config": {"delay": 20},
+             "diagnostics": {"class1_share": 0.5}, "true_returns": [0.0, 5.0], "delayed_returns": [0.0, 4.0],
+             "env_steps": [128.0, 256.0], "metrics": {"recent_return": [1.0, 7.0], "loss": [0.3, 0.2]}} for s in range(2)]
+    records_lib.append_records(path, full)
+    packed = records_lib.compress(path)
+    final = records_lib.write_final(packed)
+    assert final == tmp_path / "results.final.jsonl" == records_lib.final_path(path)
+    # Both in the tree: every reader gets the full records.
+    assert records_lib.read_records(path) == records_lib.read_records(path, per_iteration=False) == full
+    compact = records_lib.read_records(final)
+    assert [set(r) for r in compact] == [{"env", "seed", "final_return", "eval_returns", "config", "diagnostics", "last"}] * 2
+    assert compact[1]["last"] == {"true_returns": 5.0, "delayed_returns": 4.0, "env_steps": 256.0,
+                                  "metrics.recent_return": 7.0, "metrics.loss": 0.2}
+    for name in ("env_steps", "metrics.recent_return", "metrics.loss"):
+        assert records_lib.last(full[1], name) == records_lib.last(compact[1], name)
+    assert records_lib.last(full[1], "metrics.none") is None
+    # Only the final records in the tree: a table of final values reads them, a reader of the
+    # curves fails naming the command that brings the full records back from git.
+    packed.unlink()
+    assert records_lib.has_records(path) and records_lib.stored(path) is None
+    assert records_lib.read_records(path, per_iteration=False) == compact
+    with pytest.raises(FileNotFoundError, match="python -m dcnjax.studies.archive restore"):
+        records_lib.read_records(path)
+    # Neither: a clear error naming all three.
+    final.unlink()
+    assert not records_lib.has_records(path)
+    with pytest.raises(FileNotFoundError, match=r"results.jsonl \(nor results.jsonl.xz, nor results.final.jsonl\)"):
+        records_lib.read_records(path, per_iteration=False)

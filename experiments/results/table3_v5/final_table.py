@@ -79,8 +79,9 @@ def finished(folder: Path) -> bool:
     records moved away for a while: retry once they are back)."""
     if not (folder / "table.md").is_file():
         return False
-    if records.stored(folder / "results.jsonl") is None:
-        raise cli.fail(f"{folder} has a table.md but no results.jsonl(.xz): are its records moved away for now?")
+    if not records.has_records(folder / "results.jsonl"):
+        raise cli.fail(f"{folder} has a table.md but no results.jsonl(.xz) nor results.final.jsonl: "
+                       "are its records moved away for now?")
     return True
 
 
@@ -92,7 +93,7 @@ def env_records(root: Path, env: str) -> list[dict] | None:
     parts, ablations = ENVS[env]
     if not all(finished(root / part) for part in parts + ablations):
         return None
-    read = lambda names: [r for name in names for r in records.read_records(root / name / "results.jsonl")]
+    read = lambda names: [r for name in names for r in records.read_records(root / name / "results.jsonl", per_iteration=False)]
     main, beside = records.split_variants(read(parts))
     labelled = tables.label_arms(main) + tables.label_arms(beside + read(ablations), reference=main)
     found = {(r["env"], tables.arm(r)) for r in labelled}
