@@ -31,7 +31,10 @@ class Args:
 
 
 def main(args: Args) -> int:
-    before, after = records_lib.read_records(args.before), records_lib.read_records(args.after)
+    try:  # every per-iteration metric is compared: the full records, not the final ones
+        before, after = records_lib.read_records(args.before), records_lib.read_records(args.after)
+    except FileNotFoundError as e:
+        raise SystemExit(str(e)) from None
     problems = records_lib.compare(before, after, args.rtol)
     print("\n".join(problems + [f"{len({records_lib.run_key(r) for r in before})} runs compared: "
                                 + (f"{len(problems)} differences" if problems else

@@ -34,3 +34,14 @@ def test_compare_runs_exits_1_on_a_difference_and_0_without(tmp_path):
     assert close.returncode == 0 and close.stdout.strip() == "2 runs compared: all equal to rtol 1e-06"
     same = compare(before, before)
     assert same.returncode == 0 and same.stdout.strip() == "2 runs compared: all bit-identical"
+
+
+@pytest.mark.slow
+def test_final_records_alone_stop_with_the_command_that_restores_the_full_ones(tmp_path):
+    path = tmp_path / "results.jsonl"
+    records_lib.append_records(path, [record(0)])
+    records_lib.write_final(path)
+    path.unlink()  # the full records moved out of the tree, their final ones left
+    stopped = compare(path, path)
+    assert stopped.returncode == 1 and "Traceback" not in stopped.stderr
+    assert stopped.stderr.strip().endswith("get the full records back with: python -m dcnjax.studies.archive restore")
