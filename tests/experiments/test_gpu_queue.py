@@ -134,7 +134,12 @@ def test_the_committed_queue_lists_and_prints_every_step():
     assert printed[1].endswith("--share-programs --out experiments/results/table3/hopper")
     assert any(line.endswith("--out benchmarks/results/brax_ppo_parity/halfcheetah/brax_1.jsonl") for line in printed)
     listed = gpu_queue.list_steps(gpu_queue.STEPS, ROOT)
-    assert listed.count("\n    ") == len(gpu_queue.STEPS) and "[done]" not in listed.split("\n")[2]
+    assert listed.count("\n    ") == len(gpu_queue.STEPS)
+    # Each step's line says what is committed of it: done exactly where its result is (a fact of
+    # the repository that changes as the queue runs, so read here, not written into the test).
+    heads = listed.split("\n")[::2]
+    assert [f"[{gpu_queue.state_of(s, ROOT)}] {s.name} " in line for s, line in zip(gpu_queue.STEPS, heads)] == [True] * len(heads)
+    assert {gpu_queue.state_of(s, ROOT) for s in gpu_queue.STEPS} >= {"done", "to do"}
     json.dumps([step.argv for step in gpu_queue.STEPS])  # plain strings all
 
 
