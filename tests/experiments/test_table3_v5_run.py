@@ -112,3 +112,36 @@ def test_an_unknown_part_is_refused_before_any_runs(driver):
     out, lines = run(PARTS[0], "walker2d_reference_typo")
     assert out.returncode == 2 and "unknown part walker2d_reference_typo" in out.stderr and lines == []
     assert "parts: hopper_reference_main hopper_reference_constant" in out.stderr  # the valid ones
+
+
+def test_a_state_that_left_the_tree_is_taken_from_git_history(driver, tmp_path):
+    """A part's state committed, then removed from the tree with its commit named in
+    state/history.txt: the driver writes it back from git and unpacks it before the part starts.
+    Negative control: a part not in the history starts from scratch."""
+    run, out = driver
+    here = tmp_path / "table3_v5"
+    state_path = "experiments/results/table3_v5/state/walker2d_reference.tar.gz"
+    repo = tmp_path / "repo"
+    (repo / "experiments/results/table3_v5/state").mkdir(parents=True)
+    git = lambda *a: subprocess.run(["git", "-C", str(repo), *a], check=True, capture_output=True, text=True).stdout
+    git("init", "-q")
+    (repo / state_path).write_bytes(b"the packed state")
+    git("add", "."), git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "state")
+    commit = git("rev-parse", "HEAD").strip()
+    git("rm", "-q", state_path)
+    (repo / "experiments/results/table3_v5/state").mkdir(parents=True, exist_ok=True)  # git rm took the empty folders
+    shutil.copy(here / "run.sh", repo / "experiments/results/table3_v5/run.sh")
+    (repo / "experiments/results/table3_v5/state/history.txt").write_text(f"{commit} {state_path}\n")
+    shutil.rmtree(here)
+    (tmp_path / "table3_v5").symlink_to(repo / "experiments/results/table3_v5")
+    unpacked = tmp_path / "unpacked.log"
+    fake = tmp_path / "python"
+    fake.write_text(fake.read_text().replace("args = sys.argv[1:]\n", "args = sys.argv[1:]\n"
+                    f"if args[:3] == ['-m', 'dcnjax.studies.archive', 'unpack']:\n"
+                    f"    open({str(unpacked)!r}, 'a').write(open(args[3], 'rb').read().decode() + '\\n'); sys.exit(0)\n"))
+    result, lines = run("walker2d_reference", "hopper_ours")
+    assert result.returncode == 0, result.stderr
+    assert unpacked.read_text().splitlines() == ["the packed state"]  # once: walker2d's, not hopper_ours'
+    assert lines == ["start walker2d_reference False", "end walker2d_reference",
+                     "start hopper_ours False", "end hopper_ours"]
+

@@ -2,12 +2,14 @@
 # Issue 41's study, in its order, resumable: each part is one command and one folder; a part with
 # a table.md (in OUT_ROOT or committed beside this script) is done, one with checkpoints is resumed
 # (--resume), any other is started. A part not yet in OUT_ROOT whose state is committed
-# (state/<part>.tar.gz beside this script) starts from it.
+# (state/<part>.tar.gz beside this script, or a line "COMMIT PATH" of state/history.txt naming the
+# commit that holds it, once it has left the tree) starts from it.
 # Usage: [JOBS=2] bash experiments/results/table3_v5/run.sh OUT_ROOT [PART ...]   (default: every part,
 #            in order, JOBS at a time: 1 unless set)
 #        bash experiments/results/table3_v5/run.sh --save OUT_ROOT STATE_DIR
 #            packs each unfinished part's state (its records and newest checkpoints) into
-#            STATE_DIR/<part>.tar.gz, to commit under state/ (safe beside the running study)
+#            STATE_DIR/<part>.tar.gz, to commit under state/ (safe beside the running study); to keep
+#            the tree slim, a later commit may remove it and add "COMMIT PATH" to state/history.txt
 #        bash experiments/results/table3_v5/run.sh --status OUT_ROOT
 #            where each part stands: iterations, rate, time left, each arm's last-100 score
 #            (dcnjax.studies.status; reads only, safe beside the running study)
@@ -63,8 +65,18 @@ run_part() {
   if [ -f "$dir/table.md" ] || [ -f "$HERE/$part/table.md" ]; then echo "$part: done"; return 0; fi
   exec 9> "$OUT/$part.lock"
   if ! flock -n 9; then echo "$part: already running (its lock is held), skipped"; return 0; fi
-  if [ ! -d "$dir" ] && [ -f "$HERE/state/$part.tar.gz" ]; then
-    $PY -m dcnjax.studies.archive unpack "$HERE/state/$part.tar.gz" "$OUT" > /dev/null
+  local state="$HERE/state/$part.tar.gz"
+  if [ ! -d "$dir" ] && [ ! -f "$state" ] && [ -f "$HERE/state/history.txt" ]; then
+    # a state committed, then taken out of the tree (which stays slim: issue 51): from git's history
+    local line
+    line=$(grep " experiments/results/table3_v5/state/$part.tar.gz$" "$HERE/state/history.txt" | tail -n 1 || true)
+    if [ -n "$line" ]; then
+      state="$OUT/$part.state.tar.gz"
+      git -C "$HERE" show "${line%% *}:${line#* }" > "$state"
+    fi
+  fi
+  if [ ! -d "$dir" ] && [ -f "$state" ]; then
+    $PY -m dcnjax.studies.archive unpack "$state" "$OUT" > /dev/null
   fi
   [ -d "$dir/checkpoints" ] && resume="--resume"
   echo "$part: $(date -u +%H:%M) ${resume:-start}"
