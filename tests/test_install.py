@@ -120,6 +120,27 @@ def test_the_studies_need_no_extra_of_another_env_family():
         "pip install 'dcnjax[atari]'"], out.stderr[-3000:]
 
 
+@pytest.mark.slow
+def test_the_gymnasium_wrappers_shape_with_only_gymnasium_beside_the_method():
+    """dcnjax[gymnasium] is enough: the wrappers shape through the method layer alone (dcnjax.shaper),
+    so a fit runs with Brax, MuJoCo and the studies' packages blocked. Negative control: the trainer
+    does need them."""
+    code = BLOCKER + """
+import gymnasium as gym
+from dcnjax.gymnasium import DCNShaping, DelayedReward
+env = DCNShaping(DelayedReward(gym.make("Pendulum-v1"), delay=5), fit_every=64)
+env.reset(seed=0)
+for _ in range(130):
+    env.step(env.action_space.sample())
+assert env.shaper.fits == 2, env.shaper.fits
+"""
+    blocked = "brax,mujoco,mujoco_mjx,envpool,ale_py,orbax,matplotlib,tyro"
+    out = run(code, blocked)
+    assert out.returncode == 0, out.stderr[-3000:]
+    trainer = run(BLOCKER + "import dcnjax.rl.trainer", blocked)
+    assert trainer.returncode != 0 and "dcnjax[mjx]" in trainer.stderr
+
+
 def test_the_message_is_one_line_naming_the_extra():
     from dcnjax import _extras
 
