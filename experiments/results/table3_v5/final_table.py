@@ -138,11 +138,21 @@ def claims_section(by_env: dict[str, list[dict] | None], field: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def header_lines(header: list[str]) -> list[str]:
+    """A markdown table's header row and rule."""
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+
+
+def not_run_row(env: str, columns: int) -> str:
+    """The row of an env not finished yet, in a table of ``columns`` columns after env and arm."""
+    return f"| {env} | – | {NOT_RUN} |" + " – |" * (columns - 3)
+
+
 def returns_section(by_env: dict[str, list[dict] | None], field: str) -> str:
     """Markdown: per env, the seed's φ_GCN and φ_DCN (Table 3) beside each of our six arms' mean
     :func:`~dcnjax.studies.tables.score` ``field`` [95% bootstrap CI]."""
     header = ["env", "seed φ_GCN", "seed φ_DCN"] + list(ARMS.values())
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = header_lines(header)
     for env, rs in by_env.items():
         seed = published.SEED_TABLE3[env]
         groups = tables.grouped(rs or [])
@@ -157,10 +167,10 @@ def recovery_section(by_env: dict[str, list[dict] | None]) -> str:
     the share of that gap each other arm recovers (:func:`dcnjax.studies.stats.recovery_share`)."""
     arms = [a for a in ARMS if a not in (DELAYED, UNDELAYED)]
     header = ["env", "score", ARMS[DELAYED], ARMS[UNDELAYED]] + [ARMS[a] for a in arms]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = header_lines(header)
     for env, rs in by_env.items():
         if not rs:
-            lines.append(f"| {env} | – | {NOT_RUN} |" + " – |" * (len(header) - 3))
+            lines.append(not_run_row(env, len(header)))
             continue
         groups = tables.grouped(rs)
         for field in SCORES:
@@ -193,10 +203,10 @@ def labels_section(by_env: dict[str, list[dict] | None]) -> str:
     last 10% of iterations) of the arms that learn from labels, mean over seeds [min, max], with a
     note where the recipe degenerates (:func:`label_note`)."""
     header = ["env", "arm"] + list(LABEL_DIAGNOSTICS) + ["note"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = header_lines(header)
     for env, rs in by_env.items():
         if not rs:
-            lines.append(f"| {env} | – | {NOT_RUN} |" + " – |" * (len(header) - 3))
+            lines.append(not_run_row(env, len(header)))
             continue
         groups = tables.grouped(rs)
         for a in LABELLED_ARMS:
