@@ -81,7 +81,7 @@ class Variant(NamedTuple):
     the run's, and reads ok). Python bools for a program of one method."""
 
     dcn: jax.Array | bool = True
-    constant_potential: jax.Array | bool = False
+    constant_potential: jax.Array | bool | None = None  # None: the config's (potential_control="constant")
     shaped: jax.Array | bool = True
 
 
@@ -140,7 +140,9 @@ def constant_of(config: ShapingConfig, variant: Variant) -> jax.Array | bool:
     one (``potential_control="constant"``: the run's own config, or the template of a shared
     program holding such a run), else a static no, so that a program without one compiles as
     it did before runs carried it."""
-    return variant.constant_potential if config.potential_control == "constant" else False
+    if config.potential_control != "constant":
+        return False
+    return True if variant.constant_potential is None else variant.constant_potential
 
 
 def constant_if(constant, phi: jax.Array, level: jax.Array) -> jax.Array:

@@ -71,6 +71,9 @@ def test_a_constant_variant_shapes_with_one_level_and_a_shuffled_control_permute
     constant = jax.jit(shaper.update)(state, batch(), 0, Variant(constant_potential=jnp.asarray(True)))
     assert float(np.std(own.state.node_phi)) > 0
     np.testing.assert_allclose(constant.state.node_phi, np.mean(own.state.node_phi), rtol=1e-6)
+    # A program of one method (the wrappers') follows its config: constant unless the run says not.
+    default = jax.jit(shaper.update)(state, batch(), 0)
+    np.testing.assert_allclose(default.state.node_phi, np.mean(own.state.node_phi), rtol=1e-6)
     shuffled_config = shaping.ShapingConfig(graph_nodes=16, dcn_steps=3, potential_control="shuffled")
     shaper, state = fresh(shuffled_config)
     step = shaper.update(state, batch(), 0)

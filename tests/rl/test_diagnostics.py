@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy import stats as scipy_stats
 
+from dcnjax.graph import average_ranks
 from dcnjax.rl import diagnostics
 from dcnjax.rl.advantages import gae
 
@@ -14,7 +15,7 @@ def test_average_ranks_and_spearman_match_scipy_with_ties_and_a_mask():
     x = rng.integers(0, 6, 40).astype(np.float32)  # many ties
     y = (x + rng.normal(0, 2.0, 40)).astype(np.float32)
     mask = rng.random(40) < 0.7
-    ranks = np.asarray(diagnostics.average_ranks(jnp.asarray(x), jnp.asarray(mask)))
+    ranks = np.asarray(average_ranks(jnp.asarray(x), jnp.asarray(mask)))
     np.testing.assert_allclose(ranks[mask], scipy_stats.rankdata(x[mask]) - 1)
     assert np.all(ranks[~mask] == 0)
     rho = float(diagnostics.spearman(jnp.asarray(x), jnp.asarray(y), jnp.asarray(mask)))
