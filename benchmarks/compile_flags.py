@@ -65,7 +65,7 @@ def program_config(name: str):
     if name == "plumbing":
         return TrainConfig(env="fast", episode_length=40, delay=5, num_envs=8, unroll_length=16, num_minibatches=4,
                            update_epochs=2, total_steps=8 * 16 * 6, policy_hidden=(16,), value_hidden=(16,),
-                           shaping=ShapingConfig(graph_nodes=16, dcn_steps=2, dcn_every=2))
+                           dcn_every=2, shaping=ShapingConfig(graph_nodes=16, dcn_steps=2))
     return preset("cpu", env="inverted_pendulum", method="none", delay=1, total_steps=32 * 32 * 20, num_envs=32,
                   unroll_length=32)
 

@@ -63,7 +63,7 @@ class Args:
     ablations: tyro.conf.UseAppendAction[tuple[str, ...]] = ()
     """Also a one-seed dcn run with other settings, given as one string of config flags after
     an '=' (repeat the flag for more runs), e.g. --ablations="--shaping.pagerank.solver solve"
-    --ablations="--shaping.dcn-steps 1 --shaping.shaped-critic": what a setting costs or saves,
+    --ablations="--shaping.dcn-steps 1 --shaped-critic": what a setting costs or saves,
     measured in the same run as the others."""
     profile: bool = False
     """Also profile one more call of each program: device ms per iteration by stage."""
@@ -200,7 +200,8 @@ def base_config(args: Args) -> config_lib.TrainConfig:
 def ablation_config(base: config_lib.TrainConfig, flags: str) -> config_lib.TrainConfig:
     """``base`` for φ_DCN with one ablation's config flags applied (its budget kept)."""
     try:
-        changed = tyro.cli(config_lib.TrainConfig, default=base.with_method("dcn"), args=shlex.split(flags))
+        changed = tyro.cli(config_lib.TrainConfig, default=base.with_method("dcn"),
+                           args=cli.renamed_flags(shlex.split(flags)))
     except SystemExit:  # tyro has printed why
         raise ValueError(f"--ablations {flags!r}: not a valid list of config flags") from None
     return config_lib.replace(changed, total_steps=base.total_steps)

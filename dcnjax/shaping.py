@@ -52,11 +52,6 @@ PROPAGATIONS: tuple[str, ...] = ("normalized", "laplacian")
 FIT_SCHEDULES: tuple[str, ...] = ("iteration", "episode")
 NETWORK_INITS: tuple[str, ...] = ("lecun", "uniform")
 POTENTIAL_OPERATORS: tuple[str, ...] = ("graph", "identity")
-SHAPED_ADVANTAGES: tuple[str, ...] = ("gae", "monte_carlo")
-#: The reference recipe's α (the weight of PPO's own A in the mix, our δ): what its README
-#: passes (``--gcn_alpha 0.6``), and what its code uses (PPO's default 1.0: ``main.py`` never
-#: passes ``gcn_alpha`` to ``algo.PPO``, so its φ_GCN trains as plain PPO).
-ALPHA_SOURCES: dict[str, float] = {"intended": 0.6, "released": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,8 +59,10 @@ class ShapingConfig:
     """Every choice of the shaping method (hashable, so usable as a static jit argument).
 
     The first fields define the potential that :func:`shape` and :func:`potential` read; the
-    rest say how the trainer (:mod:`dcnjax.rl.trainer`) builds the graph, fits the DCN and uses F.
-    The seed paper's Table 1 sets μ = 0.01, η (its λ) = 10 and δ = 0.9.
+    rest say how the graph is built and the DCN fitted (:mod:`dcnjax.shaper`). How an agent uses
+    F (the advantage mix δ, A_Φ's form, a second critic, how often the trainer fits) is the
+    agent's: :class:`dcnjax.rl.config.TrainConfig`'s. The seed paper's Table 1 sets μ = 0.01
+    and η (its λ) = 10.
     """
 
     operator: Literal["dcn", "gcn"] = "dcn"  # no flag of its own (dcnjax.studies.cli.MARKERS)
@@ -73,7 +70,8 @@ class ShapingConfig:
     variant: Literal["self_loops", "teleport"] = "self_loops"
     """M_d's form: eq. 11's self loops, or eq. 10's teleport inside the propagated matrix."""
     pagerank: PageRankOptions = PageRankOptions()
-    """How ξ is computed: teleport μ and the solver. (Algorithm 1's other μ, the advantage mix, is delta.)"""
+    """How ξ is computed: teleport μ and the solver. (Algorithm 1's other μ, the advantage mix, is
+    the trainer's ``TrainConfig.delta``.)"""
     binary_edges: bool = False
     """Build the operator and Ã from the 0/1 edge pattern instead of visit counts."""
     potential: Literal["beta", "alpha_beta"] = "beta"
@@ -131,10 +129,9 @@ class ShapingConfig:
     graph_freeze_iteration: int = 10
     """Iteration after which "frozen" statistics stop following the policy's."""
     fit_schedule: Literal["iteration", "episode"] = "iteration"
-    """Fit the network dcn_steps steps every dcn_every iterations (iteration), or one step on
-    each episode's chain as it ends (episode: graph_mode="episode" only, the reference's)."""
-    dcn_every: int = 1
-    """Fit the DCN every this many iterations (fit_schedule="iteration")."""
+    """Fit the network dcn_steps steps at the iterations its caller names (iteration: the
+    trainer's every ``TrainConfig.dcn_every``), or one step on each episode's chain as it ends
+    (episode: graph_mode="episode" only, the reference's)."""
     dcn_steps: int = 20
     """Adam steps per DCN fit (fit_schedule="iteration")."""
     dcn_learning_rate: float = 3e-3
@@ -143,18 +140,9 @@ class ShapingConfig:
     """λ of the λ-return that labels a node's return-to-go (1: the window's discounted return, bootstrapped)."""
     scale: float = 1.0
     """Multiplies F before it enters the shaped advantage."""
-    delta: float = 0.9
-    """The advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ) (Table 1: 0.9; the reference's α,
-    ALPHA_SOURCES)."""
-    shaped_advantage: Literal["gae", "monte_carlo"] = "gae"
-    """A_Φ = GAE(r + F; V) (gae), or the reference's A_comb (monte_carlo): the λ = 1 sum of
-    r_t + γΦ(s_{t+1}) − Φ(s_t), bootstrapped from V where a segment is cut, which telescopes to
-    the discounted return minus Φ(s_t) (dcnjax.rl.advantages.monte_carlo_advantage)."""
-    shaped_critic: bool = False
-    """Bootstrap A_Φ from a second critic trained on r + F (off: A_Φ = GAE(r + F; V))."""
     potential_control: Literal["none", "shuffled", "constant"] = "none"
     """Negative control: shape with Φ permuted across nodes once per run, or with its mean everywhere
-    (with shaped_advantage="monte_carlo" a constant Φ leaves the mix of A with the normalised
+    (with the trainer's shaped_advantage="monte_carlo" a constant Φ leaves the mix of A with the normalised
     Monte-Carlo return: the reference recipe's control)."""
 
     def __post_init__(self):
@@ -170,7 +158,6 @@ class ShapingConfig:
         validation.check_choice("fit_schedule", self.fit_schedule, FIT_SCHEDULES)
         validation.check_choice("network_init", self.network_init, NETWORK_INITS)
         validation.check_choice("potential_operator", self.potential_operator, POTENTIAL_OPERATORS)
-        validation.check_choice("shaped_advantage", self.shaped_advantage, SHAPED_ADVANTAGES)
         validation.check_choice("graph_assignment", self.graph_assignment, ASSIGNMENTS)
         validation.check_choice("graph_statistics", self.graph_statistics, GRAPH_STATISTICS)
         validation.check_choice("graph_features", self.graph_features, GRAPH_FEATURES)
@@ -181,7 +168,7 @@ class ShapingConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0 and value < float("inf")):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        for name in ("hidden", "graph_nodes", "graph_frame_size", "dcn_every", "dcn_steps"):
+        for name in ("hidden", "graph_nodes", "graph_frame_size", "dcn_steps"):
             validation.check_positive_int(name, getattr(self, name))
         if not (isinstance(self.classes, int) and self.classes >= 2):
             raise ValueError(f"classes must be an integer >= 2, got {self.classes!r}")
@@ -194,7 +181,6 @@ class ShapingConfig:
         if not (isinstance(self.graph_freeze_iteration, int) and self.graph_freeze_iteration >= 0):
             raise ValueError(f"graph_freeze_iteration must be an integer >= 0, got {self.graph_freeze_iteration!r}")
         validation.check_unit_interval("label_lambda", self.label_lambda)
-        validation.check_unit_interval("delta", self.delta)
         validation.check_unit_interval("graph_decay", self.graph_decay, closed_low=False)
         if not (isinstance(self.payout_threshold, (int, float)) and abs(self.payout_threshold) < float("inf")):
             raise ValueError(f"payout_threshold must be a finite number, got {self.payout_threshold!r}")
@@ -225,22 +211,22 @@ class ShapingConfig:
         return "reference" if self.graph_mode == "episode" else "ours"
 
 
-def reference_recipe(alpha_source: str = "intended", **overrides) -> ShapingConfig:
+def reference_recipe(**overrides) -> ShapingConfig:
     """The φ_GCN reference's shaping (github:mklissa/phi_gcn at 7666abe; docs/method.md §14) as
     named options, each a field of its own: the per-episode chain graph of the actor's hidden
     features (graph_mode="episode", graph_features="embedding"), the payout labels with their
     sigmoid threshold, the unnormalised ℓ_prop (η = 10), a two-layer GCN of 64 hidden units with
-    biases and pygcn's initialisation, one Adam step (lr 1e-3) per finished episode, Φ through
-    the identity adjacency, and A_comb mixed with A at α = ``ALPHA_SOURCES[alpha_source]``
-    (``"intended"`` 0.6, ``"released"`` 1.0). ``operator`` "dcn" (the default, as
-    everywhere) is φ_DCN-ref, eq. 11's operator on the directed chain; "gcn" φ_GCN-ref, D̃⁻¹(A + I)
-    on the undirected chain."""
-    validation.check_choice("alpha_source", alpha_source, tuple(ALPHA_SOURCES))
+    biases and pygcn's initialisation, one Adam step (lr 1e-3) per finished episode, and Φ
+    through the identity adjacency. ``operator`` "dcn" (the default, as everywhere) is
+    φ_DCN-ref, eq. 11's operator on the directed chain; "gcn" φ_GCN-ref, D̃⁻¹(A + I) on the
+    undirected chain.
+
+    How the reference's PPO uses F (A_comb mixed with A at its α) is the trainer's:
+    :func:`dcnjax.rl.config.with_reference_recipe` sets both."""
     settings = dict(
         operator="dcn", graph_mode="episode", graph_features="embedding", label_mode="payout",
         payout_threshold=SIGMOID_THRESHOLD, propagation="laplacian", eta=10.0, hidden=64, network_bias=True,
         network_init="uniform", fit_schedule="episode", dcn_learning_rate=1e-3, potential_operator="identity",
-        shaped_advantage="monte_carlo", delta=ALPHA_SOURCES[alpha_source], shaped_critic=False,
     )
     return ShapingConfig(**{**settings, **overrides})
 

@@ -2,7 +2,7 @@
 
     python experiments/mujoco_delayed.py                       # CPU default: hopper, 3 methods, 4 seeds
     python experiments/mujoco_delayed.py --preset brax --envs halfcheetah hopper walker2d ant swimmer humanoid
-    python experiments/mujoco_delayed.py --shaping.delta 0.5 --shaping.pagerank.mu 0.05 --gamma 0.995
+    python experiments/mujoco_delayed.py --delta 0.5 --shaping.pagerank.mu 0.05 --gamma 0.995
 
 For every environment and method, the seeds train in one compiled program (``jax.vmap`` over
 keys). Writes to ``--out``: ``results.jsonl`` (one record per run), ``table.md`` (mean and IQM of

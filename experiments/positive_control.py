@@ -25,7 +25,6 @@ import numpy as np
 import tyro
 
 from dcnjax.rl import config as config_lib, trainer
-from dcnjax.shaping import reference_recipe
 from dcnjax.studies import cli, provenance, records as records_lib
 
 #: arm -> its changes from the ``control`` preset (as :func:`dcnjax.rl.config.replace` takes them).
@@ -33,14 +32,14 @@ ARMS: dict[str, dict] = {
     "PPO": dict(method="none"),
     "φ_DCN": dict(method="dcn"),
     "φ_DCN, shuffled Φ": dict(method="dcn", shaping=dict(potential_control="shuffled")),
-    "φ_DCN, 2 critics, δ 0.9": dict(method="dcn", shaping=dict(shaped_critic=True, delta=0.9)),
+    "φ_DCN, 2 critics, δ 0.9": dict(method="dcn", shaped_critic=True, delta=0.9),
     "φ_DCN, shuffled Φ, 2 critics, δ 0.9": dict(
-        method="dcn", shaping=dict(shaped_critic=True, delta=0.9, potential_control="shuffled")
+        method="dcn", shaped_critic=True, delta=0.9, shaping=dict(potential_control="shuffled")
     ),
 }
 
 #: The same question in the φ_GCN reference's recipe (``--recipe reference``): its shaping
-#: (:func:`dcnjax.shaping.reference_recipe`, α = 0.6) on the ``control`` preset's PPO with the
+#: (:func:`dcnjax.rl.config.with_reference_recipe`, α = 0.6) on the ``control`` preset's PPO with the
 #: reference's Gaussian policy (its hidden activations are the graph's node features), against
 #: the same PPO and the recipe's control, a constant Φ (the Monte-Carlo mix).
 REFERENCE_ARMS: dict[str, dict] = {
@@ -57,7 +56,7 @@ def base_config(recipe: str) -> config_lib.TrainConfig:
     and the reference's shaping."""
     base = config_lib.preset("control")
     if recipe == "reference":
-        base = config_lib.replace(base, policy_distribution="gaussian", shaping=reference_recipe())
+        base = config_lib.with_reference_recipe(config_lib.replace(base, policy_distribution="gaussian"))
     return base
 
 

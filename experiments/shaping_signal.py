@@ -29,17 +29,17 @@ import numpy as np
 from dcnjax.rl import config as config_lib, diagnostics, trainer
 from dcnjax.studies import cli, provenance, records as records_lib, tables
 
-#: The DCN fit and critic of the first releases.
-_FIRST_FIT = dict(dcn_steps=10, dcn_learning_rate=1e-3, shaped_critic=True)
+#: The DCN fit of the first releases (and their second critic, ``shaped_critic=True``).
+_FIRST_FIT = dict(dcn_steps=10, dcn_learning_rate=1e-3)
 #: The labels and graph statistics of the first releases, before return labels.
 _FIRST_LABELS = dict(label_source="reward", label_mode="minmax", label_prior=0.0, label_min_visits=0.0,
                      graph_statistics="running")
 _LADDER = [
-    ("first release", dict(normalize_rewards=False, shaping=dict(_FIRST_LABELS, **_FIRST_FIT))),
-    ("+ reward normalisation", dict(shaping=dict(_FIRST_LABELS, **_FIRST_FIT))),
-    ("+ return labels", dict(shaping=dict(graph_statistics="running", **_FIRST_FIT))),
-    ("+ frozen graph statistics", dict(shaping=_FIRST_FIT)),
-    ("+ DCN fit 20 steps at 3e-3", dict(shaping=dict(shaped_critic=True))),
+    ("first release", dict(normalize_rewards=False, shaped_critic=True, shaping=dict(_FIRST_LABELS, **_FIRST_FIT))),
+    ("+ reward normalisation", dict(shaped_critic=True, shaping=dict(_FIRST_LABELS, **_FIRST_FIT))),
+    ("+ return labels", dict(shaped_critic=True, shaping=dict(graph_statistics="running", **_FIRST_FIT))),
+    ("+ frozen graph statistics", dict(shaped_critic=True, shaping=_FIRST_FIT)),
+    ("+ DCN fit 20 steps at 3e-3", dict(shaped_critic=True)),
     ("defaults (+ one critic)", {}),
 ]
 #: name -> (method, config changes from the preset, as dcnjax.rl.config.replace takes them).

@@ -103,8 +103,8 @@ def pytest_unconfigure(config):
 #: iterations of 8 envs × 16 steps (the first a warm-up), φ_DCN on a 16-node graph.
 FAST = TrainConfig(
     env="fast", episode_length=40, delay=5, num_envs=8, unroll_length=16, num_minibatches=4,
-    update_epochs=2, total_steps=8 * 16 * 6, policy_hidden=(16,), value_hidden=(16,),
-    shaping=ShapingConfig(graph_nodes=16, dcn_steps=2, dcn_every=2),
+    update_epochs=2, total_steps=8 * 16 * 6, policy_hidden=(16,), value_hidden=(16,), dcn_every=2,
+    shaping=ShapingConfig(graph_nodes=16, dcn_steps=2),
 )
 
 #: An env step inside iteration 3 (of 0–5) of a ``fast_config`` run: where ``fast_env`` poisons.

@@ -154,12 +154,10 @@ def test_bad_shaping_calls():
         (dict(graph_decay=0.0), r"graph_decay must lie in \(0, 1\]"),
         (dict(graph_statistics="live"), "graph_statistics must be one of"),
         (dict(graph_freeze_iteration=-1), "graph_freeze_iteration must be an integer >= 0"),
-        (dict(dcn_every=0), "dcn_every must be an integer >= 1"),
         (dict(dcn_steps=0), "dcn_steps must be an integer >= 1"),
         (dict(dcn_learning_rate=0.0), "dcn_learning_rate must be a positive number"),
         (dict(label_lambda=1.5), r"label_lambda must lie in \[0, 1\]"),
         (dict(scale=-1.0), "scale must be >= 0"),
-        (dict(delta=1.5), r"delta must lie in \[0, 1\]"),
         (dict(potential_control="random"), "potential_control must be one of"),
     ],
 )
@@ -171,7 +169,7 @@ def test_bad_shaping_config(bad, message):
 def test_shaping_config_accepts_its_edge_values():
     """Negative control for the rejections above: the boundary values that are allowed."""
     dcnjax.ShapingConfig(
-        delta=0.0, label_lambda=1.0, graph_decay=1.0, scale=0.0, eta=0.0, label_prior=0.0,
+        label_lambda=1.0, graph_decay=1.0, scale=0.0, eta=0.0, label_prior=0.0,
         graph_freeze_iteration=0, graph_nodes=1,
     )
     # Any capacity is fine when simhash does not split the space.

@@ -8,6 +8,10 @@ observation shape and the action space, and whether it is stepped on the device 
 :mod:`dcnjax.envs.native_mujoco`, or Atari, :mod:`dcnjax.envs.atari`), which decides the rollout
 that steps it. The reward delay has one owner, the env: an MJX env is built with the delay, a host
 env applies its own, and :func:`training_envs` refuses a host env whose delay is not the run's.
+Every env pays two rewards, the delayed one and the per-step ``true_reward``; the trainer never
+delays or undoes a delay, it only picks which of the two a run learns from (an undelayed run
+beside delayed ones in one program: :mod:`dcnjax.rl.arms`), and it reads the delay from here
+(:attr:`Environments.delay`).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ class Environments(NamedTuple):
     action_size: int | None  # continuous actions
     num_actions: int | None  # discrete actions (Atari), else None
     host: bool  # stepped on the host (a callback per step), not in the program
+    delay: int  # the delay ``train`` pays its reward with (1: undelayed)
 
 
 def training_envs(name: str, num_envs: int, *, delay: int, episode_length: int, eval_envs: int, env=None,
@@ -40,13 +45,13 @@ def training_envs(name: str, num_envs: int, *, delay: int, episode_length: int, 
         check_host_env(env, num_envs, delay, eval_envs, normalize_observations, split_over_devices)
         evaluation = env.evaluation_env(eval_envs) if eval_envs else None
         return Environments(env, evaluation, tuple(env.observation_shape), None if env.num_actions is not None else
-                            env.action_size, env.num_actions, host=True)
+                            env.action_size, env.num_actions, host=True, delay=env.delay)
     from dcnjax.envs import mujoco
 
     base = env if env is not None else mujoco.make_env(name, delay=delay, episode_length=episode_length)
     evaluation = mujoco.evaluation_env(base, eval_envs) if eval_envs else None
     return Environments(mujoco.training_env(base, num_envs), evaluation, (mujoco.observation_size(base),),
-                        base.action_size, None, host=False)
+                        base.action_size, None, host=False, delay=mujoco.delay_of(base) if env is not None else delay)
 
 
 def check_host_env(env, num_envs: int, delay: int, eval_envs: int, normalize_observations: bool,

@@ -191,6 +191,16 @@ def brax_env(name: str, backend: str | None = None, **env_kwargs) -> brax_envs.E
     return brax_envs.get_environment(name, backend=backend or ENVIRONMENTS[name], **env_kwargs)
 
 
+def delay_of(env: brax_envs.Env) -> int:
+    """The delay ``env`` pays its reward with: that of the :class:`DelayedRewardWrapper` among its
+    wrappers (1 if it has none)."""
+    while env is not None:
+        if isinstance(env, DelayedRewardWrapper):
+            return env.delay
+        env = env.env if isinstance(env, brax_envs.Wrapper) else None
+    return 1
+
+
 def observation_size(env: brax_envs.Env) -> int:
     """The observation size, by abstract evaluation of ``reset`` (Brax's ``env.observation_size``
     runs an un-jitted reset, slow for an MJX env on CPU)."""

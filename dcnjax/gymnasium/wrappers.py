@@ -28,10 +28,10 @@ graph.
 it next to returns of hundreds. With ``potential_scale="returns"`` (the default) Φ is
 multiplied by the spread of the labelled nodes' mean returns-to-go, so it lives in the units
 of the return it ranks; a number sets the scale by hand (1: the library's Φ, as
-:func:`dcnjax.shape`). ``config.scale`` multiplies F as in the trainer. Of the
-:class:`~dcnjax.ShapingConfig`, the trainer's advantage mix (``delta``, ``shaped_critic``) and
-``dcn_every`` do not apply (an agent here only sees a reward), and the graph's states are
-the observations (``graph_features="observation"``).
+:func:`dcnjax.shape`). ``config.scale`` multiplies F as in the trainer. The graph's states
+are the observations (``graph_features="observation"``); what our trainer does with F besides
+adding it (its advantage mix δ, a second critic) is the trainer's and not the wrapper's: an
+agent here only sees a reward.
 
 Vector envs: the three autoreset modes of Gymnasium 1.x are handled. With ``NEXT_STEP`` (the
 default) the step after an episode's end only resets that env: it is no transition, shapes

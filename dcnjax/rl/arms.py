@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from dcnjax.rl.config import TrainConfig
+from dcnjax.rl.config import SHAPED_UPDATE, TrainConfig
 from dcnjax.shaping import ShapingConfig
 
 
@@ -60,7 +60,7 @@ def arm_of(config: TrainConfig, template: TrainConfig | None = None) -> Arm:
     """The :class:`Arm` of ``config`` in the program of ``template`` (default: its own)."""
     template = template or config
     shaping = config.shaping
-    delta = 1.0 if shaping is None else shaping.delta
+    delta = 1.0 if shaping is None else config.delta
     return Arm(
         shaped=jnp.asarray(shaping is not None),
         dcn=jnp.asarray(shaping is not None and shaping.operator == "dcn"),
@@ -86,20 +86,23 @@ def operators(configs: Sequence[TrainConfig]) -> tuple[str, ...]:
 def _shared(config: TrainConfig) -> dict:
     """Every setting of ``config`` but those an :class:`Arm` carries (method, δ, an
     undelayed reward, a constant Φ, and a plain-PPO run's GAE λ): what all configs of one
-    program agree on."""
+    program agree on. A plain-PPO run's is also free of the settings of a shaped update
+    (:data:`~dcnjax.rl.config.SHAPED_UPDATE`), which it ignores."""
     settings = dataclasses.asdict(config)
-    del settings["delay"], settings["shaping"]
+    update = {name: settings.pop(name) for name in SHAPED_UPDATE if name != "delta"}
+    del settings["delay"], settings["shaping"], settings["delta"]
     if config.shaping is None:
         del settings["gae_lambda"]
     else:
         control = "none" if config.shaping.potential_control == "constant" else config.shaping.potential_control
-        settings["shaping"] = dataclasses.replace(config.shaping, operator="dcn", delta=0.0, potential_control=control)
+        settings["shaping"] = (dataclasses.replace(config.shaping, operator="dcn", potential_control=control), update)
     return settings
 
 
 def template(configs: Sequence[TrainConfig]) -> TrainConfig:
-    """The config one program of ``configs`` is built from: their shaping settings (operator
-    and δ of the first shaping run; each run's own come from its :class:`Arm`; the potential
+    """The config one program of ``configs`` is built from: their shaping settings (the
+    operator, δ and the other :data:`~dcnjax.rl.config.SHAPED_UPDATE` settings of the first
+    shaping run; each run's own operator and δ come from its :class:`Arm`; the potential
     control ``"constant"`` if some run's is, and then each run's arm says whether its Φ is
     constant, :func:`dcnjax.shaper.constant_of`), its GAE λ (the shaping runs', which
     they share), and their delay (the delayed one, if some runs are undelayed). ``ValueError``
@@ -116,12 +119,14 @@ def template(configs: Sequence[TrainConfig]) -> TrainConfig:
             or len(delays) > 1:
         raise ValueError("these configs differ in more than method, δ, a constant Φ, plain PPO's GAE λ and an "
                          "undelayed reward: they need programs of their own")
-    shaping: ShapingConfig | None = next((c.shaping for c in configs if c.shaping is not None), None)
+    first_shaped = next((c for c in configs if c.shaping is not None), None)
+    shaping: ShapingConfig | None = first_shaped.shaping if first_shaped is not None else None
     if any(c.shaping is not None and c.shaping.potential_control == "constant" for c in configs):
         # A program holding a constant-Φ run: each run's arm says whether its Φ is constant.
         shaping = dataclasses.replace(shaping, potential_control="constant")
+    update = {name: getattr(first_shaped, name) for name in SHAPED_UPDATE} if first_shaped is not None else {}
     return dataclasses.replace(configs[0], shaping=shaping, delay=delays.pop() if delays else 1,
-                               **({"gae_lambda": lambdas.pop()} if lambdas else {}))
+                               **({"gae_lambda": lambdas.pop()} if lambdas else {}), **update)
 
 
 def groups(configs: Mapping[Hashable, TrainConfig]) -> list[list[Hashable]]:

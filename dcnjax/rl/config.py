@@ -3,7 +3,7 @@
 :class:`TrainConfig` holds the environment, the budget and PPO's settings, and the shaping
 method as a :class:`~dcnjax.shaping.ShapingConfig` (``None`` for plain PPO), which holds the
 PageRank options (:class:`~dcnjax.pagerank.PageRankOptions`). Command lines are built from the
-tree by tyro (:mod:`dcnjax.studies.cli`): ``--learning-rate``, ``--shaping.delta``,
+tree by tyro (:mod:`dcnjax.studies.cli`): ``--learning-rate``, ``--delta``, ``--shaping.eta``,
 ``--shaping.pagerank.mu``, …
 """
 
@@ -24,6 +24,14 @@ from dcnjax.rl.ppo import GRAD_CLIPS
 from dcnjax.shaping import ShapingConfig, reference_recipe
 
 METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
+SHAPED_ADVANTAGES: tuple[str, ...] = ("gae", "monte_carlo")
+#: The fields of :class:`TrainConfig` that say how a shaping run's update uses F; plain PPO
+#: ignores them (:mod:`dcnjax.rl.arms` lets its runs share a program whatever they hold).
+SHAPED_UPDATE: tuple[str, ...] = ("delta", "shaped_advantage", "shaped_critic", "dcn_every")
+#: The reference recipe's α (the weight of PPO's own A in the mix, our δ): what its README
+#: passes (``--gcn_alpha 0.6``), and what its code uses (PPO's default 1.0: ``main.py`` never
+#: passes ``gcn_alpha`` to ``algo.PPO``, so its φ_GCN trains as plain PPO).
+ALPHA_SOURCES: dict[str, float] = {"intended": 0.6, "released": 1.0}
 LEARNING_RATE_SCHEDULES: tuple[str, ...] = ("constant", "linear")
 ADVANTAGE_NORMALIZATIONS: tuple[str, ...] = ("batch", "minibatch")
 POLICY_DISTRIBUTIONS: tuple[str, ...] = ("tanh_normal", "gaussian")
@@ -128,9 +136,20 @@ class TrainConfig:
     """Fresh environments each evaluation plays one full episode in (0: no evaluation)."""
     on_nonfinite: Literal["skip", "stop"] = "skip"
     """On a NaN/inf (or unconverged PageRank): skip the bad update and count it, or stop (dcnjax.rl.health)."""
+    delta: float = 0.9
+    """How a shaping run's update uses F: the advantage mix δ·norm(A) + (1 − δ)·norm(A_Φ) (seed
+    Table 1: 0.9; Algorithm 1's μ; the reference's α, ALPHA_SOURCES). Plain PPO uses A alone."""
+    shaped_advantage: Literal["gae", "monte_carlo"] = "gae"
+    """A_Φ = GAE(r + F; V) (gae), or the reference's A_comb (monte_carlo): the λ = 1 sum of
+    r_t + γΦ(s_{t+1}) − Φ(s_t), bootstrapped from V where a segment is cut, which telescopes to
+    the discounted return minus Φ(s_t) (dcnjax.rl.advantages.monte_carlo_advantage)."""
+    shaped_critic: bool = False
+    """Bootstrap A_Φ from a second critic trained on r + F (off: A_Φ = GAE(r + F; V))."""
+    dcn_every: int = 1
+    """Fit the DCN every this many iterations (the shaping's fit_schedule="iteration")."""
     shaping: ShapingConfig | None = ShapingConfig()
-    """The shaping method (seed Table 1: μ 0.01, λ = η 10, δ 0.9); None: plain PPO. Scripts
-    set it from --methods."""
+    """The shaping method (seed Table 1: μ 0.01, λ = η 10); None: plain PPO. Scripts set it
+    from --methods."""
 
     def __post_init__(self):
         if validation.is_deferred():
@@ -197,8 +216,12 @@ def validate(c: TrainConfig) -> None:
     validation.check_choice("grad_clip", c.grad_clip, GRAD_CLIPS)
     validation.check_choice("advantage_normalization", c.advantage_normalization, ADVANTAGE_NORMALIZATIONS)
     validation.check_choice("policy_distribution", c.policy_distribution, POLICY_DISTRIBUTIONS)
+    validation.check_choice("shaped_advantage", c.shaped_advantage, SHAPED_ADVANTAGES)
+    validation.check_unit_interval("delta", c.delta)
+    if not isinstance(c.shaped_critic, bool):
+        raise ValueError(f"shaped_critic must be True or False, got {c.shaped_critic!r}")
     for name in ("delay", "episode_length", "total_steps", "num_envs", "unroll_length", "unrolls_per_batch",
-                 "num_minibatches", "update_epochs"):
+                 "num_minibatches", "update_epochs", "dcn_every"):
         validation.check_positive_int(name, getattr(c, name))
     for name in ("eval_every", "eval_envs"):
         value = getattr(c, name)
@@ -230,6 +253,9 @@ def validate(c: TrainConfig) -> None:
         sizes = getattr(c, name)
         if not sizes or any(not isinstance(h, int) or h < 1 for h in sizes):
             raise ValueError(f"{name} must be a non-empty tuple of positive layer widths, got {sizes!r}")
+    if c.shaping is not None and c.shaping.recipe == "reference" and c.shaped_advantage != "monte_carlo":
+        raise ValueError("the reference recipe's graph (shaping.graph_mode='episode') is learned from with its "
+                         "A_comb: shaped_advantage='monte_carlo' (dcnjax.rl.config.with_reference_recipe sets both)")
     if c.shaping is not None and c.shaping.graph_mode == "trajectory" and c.shaping.graph_nodes < c.batch_size:
         raise ValueError(
             f"graph_mode='trajectory' needs graph_nodes >= the batch size (num_envs × unroll_length × unrolls_per_batch) "
@@ -286,7 +312,7 @@ def _atari(**settings) -> TrainConfig:
 #: clipped at ±5, raw rewards, a state-independent log-std Gaussian over 64×64 tanh networks,
 #: every episode end a termination, 3M steps; value_coef 1.0 because our value loss carries the
 #: ½ its MSE lacks (1.0 · ½E[(G − V)²] = its 0.5 · E[(G − V)²]); and its shaping
-#: (:func:`dcnjax.shaping.reference_recipe`, α = 0.6). The score it reports, the last 100
+#: (:func:`with_reference_recipe`: A_comb at α = 0.6). The score it reports, the last 100
 #: training episodes' mean, is every run's ``recent_return``.
 #: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
 #: the positive control on the delayed-reward corridor (small enough for a test). ``atari``: the
@@ -317,7 +343,7 @@ PRESETS: dict[str, TrainConfig] = {
         value_coef=1.0, max_grad_norm=0.5, grad_clip="global", adam_eps=1e-5, observation_clip=5.0,
         normalize_rewards=False, policy_hidden=(64, 64), value_hidden=(64, 64), activation="tanh",
         policy_distribution="gaussian", time_limit_as_termination=True, total_steps=3_000_000, eval_envs=16,
-        shaping=reference_recipe("intended"),
+        shaping=reference_recipe(), shaped_advantage="monte_carlo", delta=ALPHA_SOURCES["intended"],
     ),
     "atari": _atari(total_steps=10_000_000, shaping=ShapingConfig(graph_features="frame")),
     "atari_cpu": _atari(
@@ -332,10 +358,22 @@ PRESETS: dict[str, TrainConfig] = {
     "control": TrainConfig(
         env="corridor", episode_length=400, delay=20, num_envs=16, unroll_length=32, num_minibatches=4,
         update_epochs=4, total_steps=16 * 32 * 80, policy_hidden=(32, 32), value_hidden=(32, 32),
-        shaping=ShapingConfig(graph_nodes=64, graph_assignment="centroids", delta=0.5, shaped_critic=False),
+        shaping=ShapingConfig(graph_nodes=64, graph_assignment="centroids"), delta=0.5, shaped_critic=False,
         eval_envs=16,
     ),
 }
+
+
+def with_reference_recipe(config: TrainConfig, alpha_source: str = "intended", **shaping) -> TrainConfig:
+    """``config`` in the φ_GCN reference's recipe: its shaping (:func:`dcnjax.shaping.reference_recipe`,
+    with ``shaping``'s fields replaced) and how its PPO uses F: A_comb (``shaped_advantage``
+    "monte_carlo", no second critic) mixed with A at α = ``ALPHA_SOURCES[alpha_source]``
+    (``"intended"`` 0.6, ``"released"`` 1.0). The method stays ``config``'s operator ("dcn" if
+    it has none)."""
+    validation.check_choice("alpha_source", alpha_source, tuple(ALPHA_SOURCES))
+    operator = config.shaping.operator if config.shaping is not None else "dcn"
+    return dataclasses.replace(config, shaping=reference_recipe(**{"operator": operator, **shaping}),
+                               shaped_advantage="monte_carlo", shaped_critic=False, delta=ALPHA_SOURCES[alpha_source])
 
 
 def preset(name: str, **overrides) -> TrainConfig:
@@ -349,7 +387,7 @@ def preset(name: str, **overrides) -> TrainConfig:
 
 
 def replace(config: TrainConfig, *, method: Method | None = None, **changes) -> TrainConfig:
-    """``dataclasses.replace`` through the tree: ``shaping={"delta": 0.5, "pagerank": {"mu":
+    """``dataclasses.replace`` through the tree: ``shaping={"eta": 5.0, "pagerank": {"mu":
     0.05}}`` replaces those fields of the nested configs; ``method=`` then sets the method."""
     shaping = changes.pop("shaping", dataclasses.MISSING)
     if isinstance(shaping, dict):
@@ -367,11 +405,23 @@ def replace(config: TrainConfig, *, method: Method | None = None, **changes) -> 
     return config if method is None else config.with_method(method)
 
 
+def lift_shaped_update(d: dict) -> dict:
+    """A config's dict (``dataclasses.asdict``, a record's ``config``) in today's layout: the
+    :data:`SHAPED_UPDATE` fields that a config written before 2026-12-25 kept in its ``shaping``
+    (``shaping.delta``) lifted to the top (``delta``). Today's dicts come back as they are."""
+    shaping = d.get("shaping")
+    if not isinstance(shaping, dict) or not set(SHAPED_UPDATE) & set(shaping):
+        return d
+    lifted = {k: shaping[k] for k in SHAPED_UPDATE if k in shaping}
+    return {**d, **lifted, "shaping": {k: v for k, v in shaping.items() if k not in lifted}}
+
+
 def from_dict(d: dict) -> TrainConfig:
     """The :class:`TrainConfig` that ``dataclasses.asdict`` turned into ``d``, also after a trip
     through JSON (a record's ``config``, a study's ``study.json``): the nested
     :class:`~dcnjax.shaping.ShapingConfig` (or ``None``) and
-    :class:`~dcnjax.pagerank.PageRankOptions` rebuilt, lists back to tuples (:func:`from_json`)."""
+    :class:`~dcnjax.pagerank.PageRankOptions` rebuilt, lists back to tuples (:func:`from_json`);
+    a dict of the layout before 2026-12-25 is read too (:func:`lift_shaped_update`)."""
     return from_json(TrainConfig, d)
 
 
@@ -383,6 +433,8 @@ def from_json(kind: Any, value: Any) -> Any:
     numbers, booleans, ``inf``)."""
     if value is None:
         return None
+    if kind is TrainConfig:
+        value = lift_shaped_update(value)
     if dataclasses.is_dataclass(kind):
         fields, hints = dataclasses.fields(kind), typing.get_type_hints(kind)
         unknown = sorted(set(value) - {f.name for f in fields})

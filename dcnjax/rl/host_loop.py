@@ -10,14 +10,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from dcnjax.envs.host import HostVectorEnv
-from dcnjax.rl.host_rollout import HostBatch, replay, step_keys
+from dcnjax.rl.host_rollout import HostBatch, step_keys
 from dcnjax.rl.trainer import iteration_keys
 
 
 class HostLoop:
     """A run on a :class:`~dcnjax.envs.host.HostVectorEnv` with the env stepped *around* the program: each
     iteration a Python loop acts with a jitted policy step (the trainer's own keys), steps the
-    host envs, and hands the batch to the jitted iteration (:func:`~dcnjax.rl.host_rollout.replay`). The results equal
+    host envs, and hands the batch to the jitted iteration, an input beside the state (the
+    trainer's ``step``, which replays it: :func:`~dcnjax.rl.host_rollout.replay`). The results equal
     :func:`~dcnjax.rl.host_rollout.collect`'s to float tolerance; ``benchmarks/atari_throughput.py`` compares their speed.
 
     ``make_trainer`` is :func:`dcnjax.rl.trainer.make_trainer` (passed in); its other keyword
@@ -26,11 +27,11 @@ class HostLoop:
 
     def __init__(self, make_trainer, config, env: HostVectorEnv, *, overlap: bool = True, **trainer_kwargs):
         self.env, self.config, self.overlap = env, config, overlap
-        self.trainer = make_trainer(config, env=env, collect=replay, **trainer_kwargs)
+        self.trainer = make_trainer(config, env=env, **trainer_kwargs)
         self.unroll = config.unroll_length * config.unrolls_per_batch
         actor = self.trainer.actor
         self._init = jax.jit(jax.vmap(self.trainer.init))
-        self._run = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)), static_argnums=2)
+        self._step = jax.jit(jax.vmap(self.trainer.step, in_axes=(0, None, 0)))
         self._act = jax.jit(jax.vmap(actor.act))
         self._advance = jax.jit(jax.vmap(lambda obs, sent: env.transfer.unpack(obs, sent).obs))
         self._step_keys = jax.jit(jax.vmap(lambda key: step_keys(iteration_keys(key)[1], self.unroll)))
@@ -70,7 +71,6 @@ class HostLoop:
         joined = lambda name, stack: np.concatenate([stack(p[name]) for p in parts])
         kind = type(parts[0]["shipped"][0])  # the transfer's NamedTuple
         return HostBatch(
-            slot=state.env_state.slot, obs=state.env_state.obs,
             action=joined("actions", lambda xs: np.stack(xs, axis=1)),
             raw_action=jnp.concatenate([jnp.stack(p["raw_actions"], axis=1) for p in parts]),
             log_prob=jnp.concatenate([jnp.stack(p["log_probs"], axis=1) for p in parts]),
@@ -80,8 +80,7 @@ class HostLoop:
 
     def iterate(self, state, index: int):
         """One iteration of every seed: the host's batch, then the program's update."""
-        state = state.replace(env_state=self.collect(state))
-        return self._run(state, jnp.asarray(index, jnp.int32), 1)
+        return self._step(state, jnp.asarray(index, jnp.int32), self.collect(state))
 
     def train(self, keys, arms=None):
         """Every iteration from ``init``; returns the final state and the metrics ``(seeds, iterations)``."""
@@ -89,4 +88,4 @@ class HostLoop:
         for index in range(self.trainer.num_iterations):
             state, metrics = self.iterate(state, index)
             history.append(metrics)
-        return state, {k: np.concatenate([np.asarray(m[k]) for m in history], axis=1) for k in history[0]}
+        return state, {k: np.stack([np.asarray(m[k]) for m in history], axis=1) for k in history[0]}

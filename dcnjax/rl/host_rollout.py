@@ -81,23 +81,22 @@ def collect(
 
 @struct.dataclass
 class HostBatch:
-    """A batch the host loop collected, handed to the program as its env state: the slot, the
-    observations acted on first, each step's actions, log-probabilities and what the host
-    shipped (the env's transfer: a :class:`~dcnjax.envs.host.HostStep` or frames)."""
+    """A batch the host loop collected, the program's input beside the training state
+    (:func:`dcnjax.rl.trainer.Trainer`'s ``step``): each step's actions, log-probabilities and what
+    the host shipped (the env's transfer: a :class:`~dcnjax.envs.host.HostStep` or frames). It
+    starts from the observations of the state's :class:`~dcnjax.envs.host.HostEnvState`."""
 
-    slot: jax.Array
-    obs: jax.Array  # (num_envs, *observation_shape): the observations before the batch's first step
     action: jax.Array  # (T, num_envs): what the envs were stepped with
     raw_action: jax.Array  # (T, num_envs): what the log-probability is of
     log_prob: jax.Array  # (T, num_envs)
     steps: Any  # what the transfer shipped, each field (T, num_envs, ...)
 
 
-def replay(env, actor, params, normalizer, env_state: HostBatch, running: RunningReturns, key, unroll_length,
-           split=lambda tree: tree):
-    """The rollout of a batch the :class:`~dcnjax.rl.host_loop.HostLoop` collected (same signature and results as
-    :func:`collect`'s, for the same keys); the env state it returns holds the frames the next
-    batch acts on."""
+def replay(env, actor, params, normalizer, env_state: HostEnvState, running: RunningReturns, key, unroll_length,
+           split=lambda tree: tree, *, batch: HostBatch):
+    """The rollout of ``batch``, which the :class:`~dcnjax.rl.host_loop.HostLoop` collected from
+    ``env_state`` (:func:`collect`'s signature and results, for the same keys, with the batch
+    beside them); the env state it returns holds the observations the next batch acts on."""
     def step(carry, xs):
         obs, running, finished = carry
         a, lp, frames = xs
@@ -106,7 +105,7 @@ def replay(env, actor, params, normalizer, env_state: HostBatch, running: Runnin
         return (out.obs, running, finished), entry
 
     (obs, running, finished), traj = jax.lax.scan(
-        step, (env_state.obs, running, _no_games()), (env_state.raw_action, env_state.log_prob, env_state.steps)
+        step, (env_state.obs, running, _no_games()), (batch.raw_action, batch.log_prob, batch.steps)
     )
     return env_state.replace(obs=obs), running, finished, traj
 

@@ -28,7 +28,7 @@ With ``unrolls_per_batch`` > 1 the rollout collects that many consecutive unroll
 and stages 2–7 see them side by side as separate GAE segments (Brax's PPO batch).
 
 Plain PPO (``config.shaping is None``) skips stages 2–5 and the mix. The φ_GCN reference's
-recipe (``ShapingConfig.graph_mode="episode"``, :func:`dcnjax.shaping.reference_recipe`)
+recipe (``ShapingConfig.graph_mode="episode"``, :func:`dcnjax.rl.config.with_reference_recipe`)
 replaces stages 2–5 by :mod:`dcnjax.episode_graph`'s: one network step on each episode's chain
 as it ends, then Φ of the batch's states through the identity adjacency; and, with
 ``shaped_advantage="monte_carlo"``, A_Φ by the reference's A_comb. Runs of several methods
@@ -123,6 +123,9 @@ class Trainer(NamedTuple):
     num_iterations: int
     actor: ActorCritic  # the policy and critics the run trains
     env: Any = None  # the training env (a host vector env's handle has ``restart``)
+    #: On host envs: ``step(state, index, batch)``, one iteration on a batch stepped around the
+    #: program (:class:`~dcnjax.rl.host_loop.HostLoop`'s :class:`~dcnjax.rl.host_rollout.HostBatch`).
+    step: Callable[["TrainState", jax.Array, Any], tuple["TrainState", Metrics]] | None = None
 
 
 @struct.dataclass
@@ -150,21 +153,6 @@ def iteration_keys(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """An iteration's keys from the state's: the next state's key, the rollout's, PPO's."""
     key, k_roll, k_ppo = jax.random.split(key, 3)
     return key, k_roll, k_ppo
-
-
-def check_host_env(config: TrainConfig, env, mesh) -> None:
-    """Refuse the settings a host env (:mod:`dcnjax.envs.host`) cannot run with."""
-    if config.delay != env.delay:
-        raise ValueError(f"delay must be {env.delay} with this host env, which applies the delay itself "
-                         f"({'Atari is undelayed' if env.delay == 1 else 'it was built with that delay'}), got {config.delay}")
-    if config.normalize_observations and env.frames:
-        raise ValueError("normalize_observations must be off with a host env of frames (the CNN scales pixels by 1/255)")
-    if env.num_envs != config.num_envs:
-        raise ValueError(f"the host env has {env.num_envs} envs, the config's num_envs is {config.num_envs}")
-    if config.eval_envs and env.evaluation is None:
-        raise ValueError("eval_envs must be 0 with this host env: its policy is evaluated on the host (dcnjax.envs.host)")
-    if mesh is not None:
-        raise ValueError("a host env cannot be split over a device mesh")
 
 
 def graph_features(shaping: shaping_lib.ShapingConfig, actor: ActorCritic, obs_shape: tuple[int, ...]):
@@ -307,25 +295,26 @@ def make_trainer(
     )
     dcn_optimizer = shaping_lib.dcn_optimizer(shaping) if shaping is not None else None
     setup = Setup(
-        config=config, actor=actor, train_env=envs.train, eval_env=envs.evaluation, obs_shape=obs_shape,
+        config=config, actor=actor, train_env=envs.train, eval_env=envs.evaluation, env_delay=envs.delay,
+        obs_shape=obs_shape,
         collect=collect or (host_rollout.collect if envs.host else rollout_lib.collect),
         split=functools.partial(devices_lib.split_envs, mesh=mesh), optimizer=optimizer,
         loss_fn=functools.partial(
             ppo.loss, actor=actor, clip_eps=config.clip_eps, value_coef=config.value_coef,
-            entropy_coef=config.entropy_coef, shaped_critic=shaping is not None and shaping.shaped_critic,
+            entropy_coef=config.entropy_coef, shaped_critic=shaping is not None and config.shaped_critic,
             minibatch_advantages=config.advantage_normalization == "minibatch",
         ),
         features=graph_features(shaping, actor, obs_shape) if shaping is not None else None,
         shaper=make_shaper(
             shaping, gamma=config.gamma, operators=operators, optimizer=dcn_optimizer, num_envs=config.num_envs,
             episode_length=config.episode_length,
-            fit_due=lambda iteration: (iteration - config.warmup_batches) % shaping.dcn_every == 0,
+            fit_due=lambda iteration: (iteration - config.warmup_batches) % config.dcn_every == 0,
         ) if shaping is not None else None,
         progress=progress,
     )
     return Trainer(init=functools.partial(init, setup), run=functools.partial(run, setup),
                    train=functools.partial(train, setup), num_iterations=config.num_iterations, actor=actor,
-                   env=envs.train)
+                   env=envs.train, step=functools.partial(host_step, setup) if envs.host else None)
 
 
 class Setup(NamedTuple):
@@ -335,6 +324,7 @@ class Setup(NamedTuple):
     actor: ActorCritic
     train_env: Any
     eval_env: Any  # or None: no evaluation
+    env_delay: int  # the delay train_env pays its reward with (the env's own: dcnjax.envs.factory)
     obs_shape: tuple[int, ...]
     collect: Callable  # the rollout that steps train_env
     split: Callable  # devices_lib.split_envs over the run's mesh (identity without one)
@@ -350,7 +340,7 @@ class Setup(NamedTuple):
 
     @property
     def shaped_critic(self) -> bool:
-        return self.config.shaping is not None and self.config.shaping.shaped_critic
+        return self.config.shaping is not None and self.config.shaped_critic
 
 
 def values(setup: Setup, params, normalizer, obs):
@@ -495,7 +485,7 @@ def mixed_advantages(setup: Setup, advantages, traj: Rollout, reward, F, potenti
     the diagnostics of F's effect on them."""
     config, shaping = setup.config, setup.config.shaping
     stats = {}
-    if shaping.shaped_advantage == "monte_carlo":
+    if config.shaped_advantage == "monte_carlo":
         def a_comb(phi, phi_next):
             return monte_carlo_advantage(reward, phi, phi_next, v_next, traj.terminated, traj.done, config.gamma)
 
@@ -654,7 +644,7 @@ def iteration(setup: Setup, ts: TrainState, index):
         ts = ts.replace(recent_returns=rollout_lib.record_returns(ts.recent_returns, running, traj.true_reward, traj.done))
         if config.time_limit_as_termination:  # the reference's masks: no bootstrap across any end
             traj = traj.replace(terminated=traj.done)
-        if config.delay != 1:  # an undelayed run of a delayed program learns from the per-step reward
+        if setup.env_delay != 1:  # an undelayed run of a delayed program learns from the per-step reward
             traj = traj.replace(reward=jnp.where(ts.arm.undelayed, traj.true_reward, traj.reward))
     with jax.named_scope("reward_normalizer"):
         ts, reward, return_std = learning_reward(setup, ts, traj)
@@ -700,6 +690,13 @@ def run(setup: Setup, ts: TrainState, start, length: int) -> tuple[TrainState, M
         return jax.lax.cond(index < num_iterations, functools.partial(iteration, setup), past_budget, ts, index)
 
     return jax.lax.scan(guarded, ts, jnp.asarray(start, jnp.int32) + jnp.arange(length, dtype=jnp.int32))
+
+
+def host_step(setup: Setup, ts: TrainState, index, batch) -> tuple[TrainState, Metrics]:
+    """One iteration of a run on host envs on ``batch``, which the host loop stepped around the
+    program (:mod:`dcnjax.rl.host_loop`): its rollout replays the batch
+    (:func:`dcnjax.rl.host_rollout.replay`), the rest is :func:`iteration`'s."""
+    return iteration(setup._replace(collect=functools.partial(host_rollout.replay, batch=batch)), ts, index)
 
 
 def train(setup: Setup, key: jax.Array, arm: arms_lib.Arm | None = None) -> tuple[TrainState, Metrics]:

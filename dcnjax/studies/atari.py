@@ -23,7 +23,7 @@ from typing import Annotated
 import jax
 import numpy as np
 
-from dcnjax.envs import atari
+from dcnjax.envs import atari, factory
 from dcnjax.rl import health, host_rollout, policy, trainer
 from dcnjax.rl.config import PRESETS, Method, TrainConfig, replace
 from dcnjax.studies import compilation, mujoco as study, provenance, records as records_lib, report, runs
@@ -103,7 +103,8 @@ def check_flags(args: AtariArgs) -> dict[tuple[str, str], TrainConfig]:
         args.settings()
         configs = {(g, m): replace(args.config, env=g, method=m) for g in args.games for m in args.methods}
         for cfg in configs.values():  # what the trainer would refuse, refused before anything is written
-            trainer.check_host_env(cfg, types.SimpleNamespace(num_envs=cfg.num_envs, delay=1, frames=True, evaluation=None), None)
+            factory.check_host_env(types.SimpleNamespace(num_envs=cfg.num_envs, delay=1, frames=True, evaluation=None),
+                                   cfg.num_envs, cfg.delay, cfg.eval_envs, cfg.normalize_observations, False)
             if cfg.shaping is not None:
                 trainer.graph_features(cfg.shaping, policy.cnn_actor_critic(FRAMES, 4), FRAMES)
         return configs

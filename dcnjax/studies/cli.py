@@ -3,7 +3,7 @@
 A script declares its flags as a frozen dataclass with a ``preset: str`` field and a
 ``config: TrainConfig`` field annotated ``tyro.conf.arg(name="")``, so that every
 :class:`~dcnjax.rl.config.TrainConfig` field is a flag of its own (``--total-steps``,
-``--learning-rate``) and the nested configs' fields are prefixed (``--shaping.delta``,
+``--learning-rate``, ``--delta``) and the nested configs' fields are prefixed (``--shaping.eta``,
 ``--shaping.pagerank.mu``). :func:`parse` reads ``--preset`` first and hands tyro that preset
 as the default (tyro's ``default=``), so ``--help`` shows the preset's values and every other
 flag overrides them.
@@ -57,6 +57,31 @@ def apply_markers(markers: dict[tuple[type, str], Any] = MARKERS) -> None:
 apply_markers()
 
 
+#: Flags renamed on 2026-12-25, when how a shaping run's update uses F (δ, A_Φ's form, a
+#: second critic, how often the DCN is fitted) moved from ShapingConfig to TrainConfig
+#: (:data:`dcnjax.rl.config.SHAPED_UPDATE`): a command line recorded before still runs, with a
+#: note naming the new flag.
+RENAMED_FLAGS: dict[str, str] = {
+    f"--shaping.{old}": f"--{old}"
+    for old in ("delta", "shaped-advantage", "shaped-critic", "no-shaped-critic", "dcn-every")
+}
+
+
+def renamed_flags(argv: Sequence[str]) -> list[str]:
+    """``argv`` with each flag of :data:`RENAMED_FLAGS` (``--shaping.delta 0.5``,
+    ``--shaping.shaped_critic``, ``--shaping.dcn-every=2``) under its new name, and a note on
+    stderr for each."""
+    out = []
+    for arg in argv:
+        flag, eq, value = arg.partition("=")
+        new = RENAMED_FLAGS.get(flag.replace("_", "-")) if flag.startswith("--shaping.") else None
+        if new is not None:
+            print(f"note: {flag} is now {new}", file=sys.stderr)
+            arg = new + eq + value
+        out.append(arg)
+    return out
+
+
 def fail(message: str) -> SystemExit:
     """The exception a command line raises on bad input: ``error: message``, exit status 1."""
     return SystemExit(f"error: {message}")
@@ -65,7 +90,7 @@ def fail(message: str) -> SystemExit:
 def parse(args_type: type[Args], argv: Sequence[str] | None = None, *, description: str | None = None) -> Args:
     """Parse ``argv`` (default ``sys.argv[1:]``) into ``args_type``, its ``config`` defaulting to
     the ``--preset``'s (the field's own default preset if none is given)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = renamed_flags(sys.argv[1:] if argv is None else argv)
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset")
     name = pre.parse_known_args(argv)[0].preset or args_type.__dataclass_fields__["preset"].default

@@ -29,7 +29,7 @@ from tqdm import tqdm
 from dcnjax.envs import atari, native_mujoco
 from dcnjax.envs.mujoco import ENVIRONMENTS
 from dcnjax.rl import arms, health
-from dcnjax.rl.config import PRESETS, Method, TrainConfig, from_json, replace
+from dcnjax.rl.config import PRESETS, Method, TrainConfig, from_json, lift_shaped_update, replace
 from dcnjax.studies import compilation, provenance, published, records as records_lib, report, runs, tables
 from dcnjax.studies.cli import FLAT, fail
 
@@ -268,7 +268,9 @@ def changed_flags(saved: dict, now: dict) -> list[str]:
     """The flags (flattened, ``config.gamma``) in which a study's ``now`` differs from ``saved``
     (its ``study.json``). A flag or config field that ``saved`` lacks, one added since the study
     was written, differs only where ``now`` sets it otherwise than its default: the default is
-    what the code that wrote the study did."""
+    what the code that wrote the study did. A ``saved`` config of the layout before 2026-12-25
+    (``shaping.delta``) is read in today's (``delta``: :func:`dcnjax.rl.config.lift_shaped_update`)."""
+    saved = {**saved, "config": lift_shaped_update(saved["config"])} if isinstance(saved.get("config"), dict) else saved
     before, after = records_lib.flatten(saved), records_lib.flatten(now)
     flags = {f.name: f.default for f in dataclasses.fields(StudyArgs) if f.default is not dataclasses.MISSING}
     defaults = records_lib.flatten(json.loads(json.dumps({**flags, "config": dataclasses.asdict(TrainConfig())},

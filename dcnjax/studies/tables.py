@@ -10,6 +10,7 @@ from collections import Counter, defaultdict
 import numpy as np
 
 from dcnjax.rl import diagnostics, evaluation
+from dcnjax.rl.config import lift_shaped_update
 from dcnjax.studies import records as records_lib, stats
 from dcnjax.studies.records import flatten
 
@@ -184,11 +185,12 @@ def recipe_note(records: list[dict]) -> str:
     """A line naming the shaping recipe of ``records``' shaped runs where it is the φ_GCN
     reference's (``shaping.graph_mode`` "episode"), so that its φ_GCN and φ_DCN read as φ_GCN-ref
     and φ_DCN-ref; empty for our recipe."""
-    shapings = [r["config"].get("shaping") or {} for r in records if r["method"] != "none"]
-    reference = [s for s in shapings if s.get("graph_mode") == "episode"]
+    configs = [lift_shaped_update(r["config"]) for r in records if r["method"] != "none"]
+    shapings = [c.get("shaping") or {} for c in configs]
+    reference = [c for c, s in zip(configs, shapings) if s.get("graph_mode") == "episode"]
     if not reference:
         return ""
-    alphas = ", ".join(f"{a:g}" for a in sorted({float(s.get("delta", float("nan"))) for s in reference}))
+    alphas = ", ".join(f"{a:g}" for a in sorted({float(c.get("delta", float("nan"))) for c in reference}))
     note = REFERENCE_RECIPE_NOTE.format(alpha=alphas)
     if len(reference) < len(shapings):
         note += " Some shaped runs here are in our recipe: they differ in `shaping.graph_mode`."

@@ -28,8 +28,9 @@ def test_an_ablation_is_a_string_of_config_flags_on_the_dcn_config(bench):
     base = bench.base_config(bench.Args(env="fast", iterations=4)).with_method("none")
     solve = bench.ablation_config(base, "--shaping.pagerank.solver solve")
     assert solve == replace(base, method="dcn", shaping={"pagerank": {"solver": "solve"}})
-    several = bench.ablation_config(base, "--shaping.dcn-steps 1 --shaping.shaped-critic --total-steps 999999")
-    assert several.shaping.dcn_steps == 1 and several.shaping.shaped_critic and several.method == "dcn"
+    several = bench.ablation_config(base, "--shaping.dcn-steps 1 --shaped-critic --total-steps 999999")
+    assert several.shaping.dcn_steps == 1 and several.shaped_critic and several.method == "dcn"
+    assert bench.ablation_config(base, "--shaping.shaped-critic") == replace(base, method="dcn", shaped_critic=True)  # its old name
     assert several.total_steps == base.total_steps  # the budget stays the benchmark's
     for bad in ("--shaping.pagerank.solver lu", "--momentum 0.9", "delta=1.0"):
         with pytest.raises(ValueError, match=r"--ablations .*: not a valid list of config flags"):
@@ -42,7 +43,7 @@ def test_a_bad_ablation_is_refused_with_one_line_before_compiling(bench, monkeyp
 
     monkeypatch.setattr(bench.compilation, "compile_all", compile_all)
     with pytest.raises(SystemExit) as info:
-        bench.main(bench.Args(env="fast", ablations=("--shaping.delta 1.0", "--shaping.pagerank.mu two")))
+        bench.main(bench.Args(env="fast", ablations=("--delta 1.0", "--shaping.pagerank.mu two")))
     message = info.value.code
     assert isinstance(message, str) and "\n" not in message
     assert message.startswith("error: --ablations '--shaping.pagerank.mu two': not a valid list of config flags")
@@ -51,11 +52,11 @@ def test_a_bad_ablation_is_refused_with_one_line_before_compiling(bench, monkeyp
 def test_ablations_come_from_the_command_line_one_string_each(bench):
     """Each --ablations="..." is one string of config flags; the flag repeats for more runs."""
     args = cli.parse(bench.Args, ["--ablations=--shaping.pagerank.solver solve",
-                                  "--ablations=--shaping.dcn-steps 1 --shaping.shaped-critic"])
-    assert args.ablations == ("--shaping.pagerank.solver solve", "--shaping.dcn-steps 1 --shaping.shaped-critic")
+                                  "--ablations=--shaping.dcn-steps 1 --shaped-critic"])
+    assert args.ablations == ("--shaping.pagerank.solver solve", "--shaping.dcn-steps 1 --shaped-critic")
     base = bench.base_config(args)
     solve, short = (bench.ablation_config(base, a) for a in args.ablations)
-    assert solve.shaping.pagerank.solver == "solve" and short.shaping.dcn_steps == 1 and short.shaping.shaped_critic
+    assert solve.shaping.pagerank.solver == "solve" and short.shaping.dcn_steps == 1 and short.shaped_critic
     assert base.shaping.pagerank.solver == "power" and solve.total_steps == base.total_steps
 
 

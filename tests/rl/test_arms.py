@@ -41,7 +41,7 @@ def test_each_run_reads_its_own_arm(study):
     stacked = arms.stack([arms.arm_of(c, template) for c in study.values()])
     np.testing.assert_array_equal(stacked.shaped, [False, True, True, False])
     # δ is an arm's own: a φ_DCN of another mix joins the program.
-    other_mix = replace(study["dcn"], shaping={"delta": 0.5})
+    other_mix = replace(study["dcn"], delta=0.5)
     assert arms.groups({**study, "mix": other_mix}) == [["ppo", "gcn", "dcn", "ppo_undelayed", "mix"]]
     assert float(arms.arm_of(other_mix, template).delta) == 0.5
 

@@ -22,7 +22,10 @@ from dcnjax.shaping import ShapingConfig
     (dict(num_minibatches=3), "divisible by num_minibatches"),
     (dict(num_envs=0), "num_envs must be an integer >= 1"),
     (dict(gamma=1.5), "gamma must lie in"),
-    (dict(shaping=dict(delta=-0.1)), "delta must lie in"),
+    (dict(delta=-0.1), "delta must lie in"),
+    (dict(dcn_every=0), "dcn_every must be an integer >= 1"),
+    (dict(shaped_advantage="td"), "shaped_advantage must be one of"),
+    (dict(shaping=dict(eta=-1.0)), "eta must be >= 0"),
     (dict(shaping=dict(pagerank=dict(mu=0.0))), "mu must lie in the open interval"),
     (dict(shaping=dict(pagerank=dict(solver="lu"))), r"solver must be one of \('power', 'solve'\)"),
     (dict(env="pongo"), "unknown environment 'pongo'"),
@@ -85,7 +88,7 @@ def test_presets():
         assert (s.pagerank.mu, s.eta) == (0.01, 10.0) and preset(name).method == "dcn"
     for name in ("brax", "cpu"):
         cfg = preset(name)
-        assert (cfg.shaping.delta, cfg.clip_eps, cfg.entropy_coef, cfg.gamma) == (0.9, 0.1, 0.01, 0.99)
+        assert (cfg.delta, cfg.clip_eps, cfg.entropy_coef, cfg.gamma) == (0.9, 0.1, 0.01, 0.99)
     # The φ_GCN reference's MuJoCo PPO command (the seed's MuJoCo setting).
     paper = preset("paper")
     assert paper.batch_size == 2048 and paper.batch_size // paper.num_minibatches == 64
@@ -125,7 +128,7 @@ def test_presets():
         assert (cfg.clip_eps, cfg.max_grad_norm, cfg.normalize_rewards) == (0.3, float("inf"), False)
         assert (cfg.policy_hidden, cfg.value_hidden, cfg.total_steps) == ((32,) * 4, (256,) * 5, 50_000_000)
     control = preset("control")
-    assert control.env == "corridor" and control.shaping.delta == 0.5 and not control.shaping.shaped_critic
+    assert control.env == "corridor" and control.delta == 0.5 and not control.shaped_critic
     assert (control.shaping.graph_nodes, control.shaping.graph_assignment) == (64, "centroids")
     assert preset("cpu").shaping.graph_nodes == 128
     names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, reference, atari, atari_cpu, cpu, control"
@@ -139,22 +142,24 @@ def test_preset_takes_replace_arguments():
     cfg = preset("control", method="none", total_steps=16 * 32 * 10, num_envs=32)
     assert cfg.method == "none" and cfg.shaping is None and cfg.total_steps == 16 * 32 * 10 and cfg.num_envs == 32
     assert cfg.env == "corridor"  # the rest is the preset's
-    tuned = preset("control", shaping={"delta": 0.3, "pagerank": {"solver": "solve"}})
-    assert tuned.shaping.delta == 0.3 and tuned.shaping.pagerank.solver == "solve"
+    tuned = preset("control", delta=0.3, shaping={"eta": 5.0, "pagerank": {"solver": "solve"}})
+    assert tuned.delta == 0.3 and tuned.shaping.eta == 5.0 and tuned.shaping.pagerank.solver == "solve"
     assert tuned.shaping.graph_assignment == "centroids" and tuned.shaping.pagerank.mu == 0.01
-    assert PRESETS["control"].shaping.delta == 0.5  # the preset itself is unchanged
+    assert PRESETS["control"].delta == 0.5 and PRESETS["control"].shaping.eta == 10.0  # the preset is unchanged
     with pytest.raises(ValueError, match="delta must lie in"):
-        preset("control", shaping={"delta": 2.0})
+        preset("control", delta=2.0)
+    with pytest.raises(TypeError, match="delta"):  # no field of the shaping's since 2026-12-25
+        preset("control", shaping={"delta": 0.3})
 
 
 # ---- replace and with_method ------------------------------------------------------------------
 
 def test_replace_changes_the_named_fields_through_the_tree_and_keeps_the_rest():
     base = PRESETS["cpu"]
-    cfg = replace(base, total_steps=2 * base.total_steps, shaping={"delta": 0.5, "pagerank": {"mu": 0.05}})
-    assert cfg.total_steps == 2 * base.total_steps and cfg.shaping.delta == 0.5 and cfg.shaping.pagerank.mu == 0.05
+    cfg = replace(base, total_steps=2 * base.total_steps, shaping={"eta": 5.0, "pagerank": {"mu": 0.05}})
+    assert cfg.total_steps == 2 * base.total_steps and cfg.shaping.eta == 5.0 and cfg.shaping.pagerank.mu == 0.05
     assert cfg.shaping == dataclasses.replace(
-        base.shaping, delta=0.5, pagerank=dataclasses.replace(base.shaping.pagerank, mu=0.05))
+        base.shaping, eta=5.0, pagerank=dataclasses.replace(base.shaping.pagerank, mu=0.05))
     assert cfg.shaping.graph_nodes == 128 and cfg.num_envs == base.num_envs  # untouched fields kept
     assert replace(base) == base
     # Whole nested configs (or None) are taken as they are.
@@ -165,7 +170,7 @@ def test_replace_changes_the_named_fields_through_the_tree_and_keeps_the_rest():
     assert replace(base, shaping=None).method == "none"
     # A shaping dict on plain PPO starts from the default shaping settings.
     plain = base.with_method("none")
-    assert replace(plain, shaping={"delta": 0.5}).shaping == ShapingConfig(delta=0.5)
+    assert replace(plain, shaping={"eta": 5.0}).shaping == ShapingConfig(eta=5.0)
     # Unknown fields are refused at any depth.
     for bad in (dict(momentum=0.9), dict(shaping={"momentum": 0.9}), dict(shaping={"pagerank": {"momentum": 0.9}})):
         with pytest.raises(TypeError, match="momentum"):
@@ -174,20 +179,20 @@ def test_replace_changes_the_named_fields_through_the_tree_and_keeps_the_rest():
 
 def test_replace_sets_the_method_after_the_other_changes():
     base = PRESETS["cpu"]
-    gcn = replace(base, method="gcn", shaping={"delta": 0.5})
-    assert gcn.method == "gcn" and gcn.shaping.operator == "gcn" and gcn.shaping.delta == 0.5
+    gcn = replace(base, method="gcn", shaping={"eta": 5.0})
+    assert gcn.method == "gcn" and gcn.shaping.operator == "gcn" and gcn.shaping.eta == 5.0
     plain = replace(base, method="none", total_steps=base.total_steps // 2)
     assert plain.method == "none" and plain.shaping is None and plain.total_steps == base.total_steps // 2
 
 
 def test_replace_leaves_its_arguments_unchanged():
-    changes = {"delta": 0.5, "pagerank": {"mu": 0.05}}
+    changes = {"eta": 5.0, "pagerank": {"mu": 0.05}}
     replace(PRESETS["cpu"], shaping=changes)
-    assert changes == {"delta": 0.5, "pagerank": {"mu": 0.05}}
+    assert changes == {"eta": 5.0, "pagerank": {"mu": 0.05}}
 
 
 def test_with_method_and_method():
-    cfg = replace(PRESETS["cpu"], shaping={"delta": 0.5, "graph_nodes": 64})
+    cfg = replace(PRESETS["cpu"], delta=0.5, shaping={"eta": 5.0, "graph_nodes": 64})
     assert cfg.method == "dcn"
     gcn = cfg.with_method("gcn")
     assert gcn.method == "gcn" and gcn.shaping == dataclasses.replace(cfg.shaping, operator="gcn")
@@ -246,9 +251,8 @@ def test_config_validation_property(**fields):
     """Any field values either build a config that satisfies every invariant the trainer
     relies on, or raise a one-line ValueError that names an offending field."""
     top = {k: fields[k] for k in ("num_envs", "unroll_length", "num_minibatches", "total_steps", "gamma",
-                                  "learning_rate", "on_nonfinite")}
-    shaping = dict(graph_nodes=fields["graph_nodes"], delta=fields["delta"], graph_mode=fields["graph_mode"],
-                   pagerank=dict(mu=fields["mu"]))
+                                  "learning_rate", "on_nonfinite", "delta")}
+    shaping = dict(graph_nodes=fields["graph_nodes"], graph_mode=fields["graph_mode"], pagerank=dict(mu=fields["mu"]))
     try:
         cfg = replace(TrainConfig(env="fast"), method=fields["method"], shaping=shaping, **top)
     except ValueError as e:
@@ -260,11 +264,10 @@ def test_config_validation_property(**fields):
     assert cfg.batch_size % cfg.num_minibatches == 0 and cfg.num_iterations > cfg.warmup_batches
     assert cfg.learning_rate > 0 and np.isfinite(cfg.learning_rate)
     assert cfg.method == fields["method"] and cfg.on_nonfinite in ("skip", "stop")
-    for name in ("gamma", "gae_lambda"):
+    for name in ("gamma", "gae_lambda", "delta"):
         assert in_limits(name, getattr(cfg, name)), (name, getattr(cfg, name))
     # The shaping fields were accepted (checked even where plain PPO then drops them).
-    for name in ("mu", "delta"):
-        assert in_limits(name, fields[name]), (name, fields[name])
+    assert in_limits("mu", fields["mu"]), fields["mu"]
     assert fields["graph_nodes"] >= 1
     if fields["graph_mode"] == "abstract":
         assert fields["graph_nodes"] & (fields["graph_nodes"] - 1) == 0  # simhash: a power of two
@@ -273,7 +276,7 @@ def test_config_validation_property(**fields):
     else:
         s = cfg.shaping
         assert s.operator == cfg.method and in_limits("graph_decay", s.graph_decay)
-        assert (s.graph_nodes, s.delta, s.graph_mode, s.pagerank.mu) == (
+        assert (s.graph_nodes, cfg.delta, s.graph_mode, s.pagerank.mu) == (
             fields["graph_nodes"], fields["delta"], fields["graph_mode"], fields["mu"])
         if s.graph_mode == "trajectory":
             assert s.graph_nodes >= cfg.batch_size

@@ -61,6 +61,10 @@ def test_the_in_program_rollout_and_the_host_loop_train_the_same_runs(runs):
     np.testing.assert_array_equal(count.hi, [0, 0])
     # Negative control: the seeds' runs differ from each other.
     assert not np.allclose(metrics["policy_loss"][0], metrics["policy_loss"][1])
+    # The host's batch is an input of the program beside the state, not part of it: the state's
+    # envs are the same structure as the in-program run's (its pool slot and observations).
+    assert jax.tree.structure(loop_state) == jax.tree.structure(state)
+    assert type(loop_state.env_state) is type(state.env_state) is host_envs.HostEnvState
 
 
 def test_the_pool_steps_each_seed_exactly_the_trainers_steps(runs):

@@ -11,7 +11,6 @@ import pytest
 
 from dcnjax.envs import host as host_envs, native_mujoco
 from dcnjax.rl import config as config_lib, evaluation, host_loop, host_rollout, trainer
-from dcnjax.shaping import reference_recipe
 from dcnjax.studies import compilation, runs as runs_lib
 
 #: Short episodes (a time limit of 25 steps) so that a small batch holds ends of both kinds.
@@ -158,7 +157,7 @@ def test_a_restored_run_in_the_reference_recipe_starts_no_episode_on_a_lost_one(
     """With graph_mode="episode" the restart also empties the episode buffers, so that a new
     episode is not chained onto the nodes of the one lost with the old envs; the rest of the state
     is kept. Negative control: the envs' restart alone leaves the lengths as they were."""
-    cfg = config_lib.replace(CONFIG, policy_distribution="gaussian", activation="tanh", shaping=reference_recipe())
+    cfg = config_lib.with_reference_recipe(config_lib.replace(CONFIG, policy_distribution="gaussian", activation="tanh"))
     run = runs_lib.ResumableRun(cfg, [0, 1], tmp_path, 2)
     state = jax.jit(jax.vmap(run.trainer.init))(run.keys, run.arms)
     buffer = state.shaping.graph

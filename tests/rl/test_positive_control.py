@@ -47,7 +47,7 @@ def test_the_arms_are_the_control_presets():
     ppo, dcn, shuffled = (replace(CONTROL, **changes) for changes in ARMS.values())
     assert CONTROL.env == "corridor" and CONTROL.delay == 20 and CONTROL.num_iterations == 80
     assert ppo.shaping is None and dcn == CONTROL
-    assert (dcn.shaping.delta, dcn.shaping.shaped_critic, dcn.shaping.graph_assignment) == (0.5, False, "centroids")
+    assert (dcn.delta, dcn.shaped_critic, dcn.shaping.graph_assignment) == (0.5, False, "centroids")
     assert shuffled.shaping == replace(CONTROL, shaping={"potential_control": "shuffled"}).shaping != dcn.shaping
 
 

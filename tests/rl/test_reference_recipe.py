@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from dcnjax.rl import arms, trainer
-from dcnjax.rl.config import preset, replace
-from dcnjax.shaping import ALPHA_SOURCES, ShapingConfig, reference_recipe
+from dcnjax.rl.config import ALPHA_SOURCES, preset, replace, with_reference_recipe
+from dcnjax.shaping import ShapingConfig, reference_recipe
 
 
 def test_reference_preset_is_the_reference_command():
@@ -22,11 +22,14 @@ def test_reference_preset_is_the_reference_command():
     assert c.time_limit_as_termination and c.total_steps == 3_000_000 and c.num_iterations == 1464
     assert c.value_coef == 1.0  # our loss's ½ · 1.0 = its 0.5 · MSE
     s = c.shaping
-    assert s.recipe == "reference" and s.delta == ALPHA_SOURCES["intended"] == 0.6
+    assert s.recipe == "reference" and c.delta == ALPHA_SOURCES["intended"] == 0.6
     assert (s.graph_mode, s.graph_features, s.label_mode, s.propagation, s.eta) == ("episode", "embedding", "payout", "laplacian", 10.0)
     assert (s.hidden, s.network_bias, s.network_init, s.fit_schedule, s.dcn_learning_rate) == (64, True, "uniform", "episode", 1e-3)
-    assert (s.potential_operator, s.shaped_advantage, s.shaped_critic) == ("identity", "monte_carlo", False)
-    assert reference_recipe("released").delta == 1.0
+    assert (s.potential_operator, c.shaped_advantage, c.shaped_critic) == ("identity", "monte_carlo", False)
+    assert s == reference_recipe()  # the method's part; how PPO uses F is the trainer's
+    assert with_reference_recipe(preset("paper")).shaping == s
+    released = with_reference_recipe(preset("paper", method="gcn", shaped_critic=True), "released")
+    assert (released.delta, released.shaped_advantage, released.shaped_critic, released.method) == (1.0, "monte_carlo", False, "gcn")
 
 
 def test_recipe_options_refuse_what_they_cannot_do():
@@ -37,7 +40,10 @@ def test_recipe_options_refuse_what_they_cannot_do():
     with pytest.raises(ValueError, match="'constant'"):
         reference_recipe(potential_control="shuffled")
     with pytest.raises(ValueError, match="alpha_source"):
-        reference_recipe("published")
+        with_reference_recipe(preset("reference"), "published")
+    # the recipe's graph learned from with our GAE A_Φ: refused, naming the setting (no silent mix)
+    with pytest.raises(ValueError, match="shaped_advantage='monte_carlo'"):
+        replace(preset("paper"), shaping=reference_recipe())
     # the actor's hidden features need the Gaussian actor-critic
     cfg = replace(preset("reference"), env="fast", episode_length=40, delay=5, total_steps=4096, policy_distribution="tanh_normal")
     with pytest.raises(ValueError, match="gaussian"):
@@ -47,8 +53,8 @@ def test_recipe_options_refuse_what_they_cannot_do():
 @pytest.fixture(scope="module")
 def runs(fast_config):
     """φ_DCN-ref and its constant-Φ control on the fast env, 2 seeds, every end a termination."""
-    cfg = replace(fast_config, policy_distribution="gaussian", time_limit_as_termination=True,
-                  shaping=reference_recipe(), activation="tanh")
+    cfg = with_reference_recipe(replace(fast_config, policy_distribution="gaussian", time_limit_as_termination=True,
+                                        activation="tanh"))
     out = {}
     for name, changes in {"dcn": {}, "constant": {"potential_control": "constant"}}.items():
         c = replace(cfg, shaping=changes)

@@ -60,14 +60,14 @@ def test_no_shaping_equals_dcn_with_the_shaped_advantage_weighted_zero(fast_conf
     key = jax.random.PRNGKey(5)
     plain_state, plain = jax.jit(trainer.make_train(fast_config.with_method("none")))(key)
     assert plain_state.shaping is None
-    mixed_cfg = replace(fast_config, method="dcn", shaping={"delta": 1.0, "shaped_critic": False})
+    mixed_cfg = replace(fast_config, method="dcn", delta=1.0, shaped_critic=False)
     mixed_state, mixed = jax.jit(trainer.make_train(mixed_cfg))(key)
     assert float(np.abs(mixed["shaping_std"]).max()) > 0  # the shaping really ran
     leaves_close(plain_state.params["policy"], mixed_state.params["policy"], rtol=1e-5, atol=1e-6)
     leaves_close(plain_state.params["value"], mixed_state.params["value"], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(plain["true_return"], mixed["true_return"], rtol=1e-5)
     # A negative control: δ < 1 must change the policy.
-    changed_state, _ = jax.jit(trainer.make_train(replace(mixed_cfg, shaping={"delta": 0.5})))(key)
+    changed_state, _ = jax.jit(trainer.make_train(replace(mixed_cfg, delta=0.5)))(key)
     assert not np.allclose(plain_state.params["policy"]["params"]["hidden_0"]["kernel"],
                            changed_state.params["policy"]["params"]["hidden_0"]["kernel"], atol=1e-6)
 
@@ -137,7 +137,7 @@ UNDEFINED_ON_TINY_GRAPHS = ("potential_return_spearman", "advantage_correlation"
 @pytest.mark.parametrize("shaping", [
     dict(graph_mode="trajectory", graph_nodes=8 * 16, potential="alpha_beta", label_mode="positive"),
     dict(variant="teleport", binary_edges=True, graph_assignment="centroids", graph_nodes=12,
-         graph_decay=0.9, shaped_critic=False, pagerank=dict(solver="solve")),
+         graph_decay=0.9, pagerank=dict(solver="solve")),
 ])
 def test_graph_and_operator_options_run_end_to_end(fast_config, shaping):
     cfg = replace(fast_config, shaping=shaping)

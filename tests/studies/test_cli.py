@@ -41,11 +41,11 @@ def test_the_preset_flag_picks_the_default_config(name):
 
 
 def test_flags_override_the_preset_in_any_order():
-    flags = ["--num-envs", "32", "--shaping.delta", "0.25", "--shaping.pagerank.mu", "0.05",
+    flags = ["--num-envs", "32", "--delta", "0.25", "--shaping.pagerank.mu", "0.05",
              "--shaping.pagerank.solver", "solve", "--no-normalize-rewards", "--policy-hidden", "8", "8",
-             "--shaping.shaped-critic", "--seeds", "3"]
-    expected = replace(PRESETS["control"], num_envs=32, normalize_rewards=False, policy_hidden=(8, 8),
-                       shaping={"delta": 0.25, "shaped_critic": True, "pagerank": {"mu": 0.05, "solver": "solve"}})
+             "--shaped-critic", "--seeds", "3"]
+    expected = replace(PRESETS["control"], num_envs=32, normalize_rewards=False, policy_hidden=(8, 8), delta=0.25,
+                       shaped_critic=True, shaping={"pagerank": {"mu": 0.05, "solver": "solve"}})
     for argv in (["--preset", "control", *flags], [*flags, "--preset", "control"]):
         args = cli.parse(Args, argv)
         assert args.config == expected and args.seeds == 3 and args.preset == "control"
@@ -60,7 +60,7 @@ def test_help_exits_zero_and_shows_the_presets_values(capsys):
         assert info.value.code == 0
         text = flat(capsys.readouterr().out)
         assert "A test script." in text
-        for flag in ("--total-steps", "--learning-rate", "--shaping.delta", "--shaping.pagerank.mu",
+        for flag in ("--total-steps", "--learning-rate", "--delta", "--shaping.pagerank.mu",
                      "--shaping.pagerank.solver", "--seeds"):
             assert flag in text, flag
         assert re.search(rf"--num-envs INT Parallel environments\. \(default: {num_envs}\)", text), preset
@@ -88,6 +88,8 @@ def test_an_unknown_preset_is_one_line_naming_the_valid_ones():
     (["--num-minibatches", "7"], "must be divisible by num_minibatches = 7"),
     (["--gamma", "0"], "gamma must lie in (0, 1]"),
     (["--learning-rate", "-1"], "learning_rate must be a positive number"),
+    (["--delta", "-0.1"], "delta must lie in [0, 1]"),
+    (["--dcn-every", "0"], "dcn_every must be an integer >= 1"),
 ])
 def test_a_value_our_validation_refuses_is_one_line(argv, words):
     assert words in refusal(argv)
@@ -95,7 +97,6 @@ def test_a_value_our_validation_refuses_is_one_line(argv, words):
 
 NESTED = [  # values the nested configs (ShapingConfig, PageRankOptions) refuse
     (["--shaping.pagerank.mu", "1.5"], "mu must lie in the open interval (0, 1), got 1.5"),
-    (["--shaping.delta", "-0.1"], "delta must lie in [0, 1]"),
     (["--shaping.graph-nodes", "100"], "needs graph_nodes to be a power of two, got 100"),
 ]
 
@@ -117,6 +118,20 @@ def test_tyros_own_parse_errors_keep_its_message_and_exit_status_2(capsys, argv,
         cli.parse(Args, argv)
     assert info.value.code == 2
     assert flag in flat(capsys.readouterr().err)
+
+
+def test_a_flag_of_the_shaped_update_recorded_under_its_old_name_still_parses(capsys):
+    """Before 2026-12-25 δ, A_Φ's form, the second critic and the fit period were ShapingConfig's
+    (``--shaping.delta``); a recorded command line still runs, the same config, with a note."""
+    old = ["--preset", "control", "--shaping.delta", "0.25", "--shaping.shaped_critic", "--shaping.dcn-every=3",
+           "--shaping.eta", "5"]
+    new = ["--preset", "control", "--delta", "0.25", "--shaped-critic", "--dcn-every=3", "--shaping.eta", "5"]
+    assert cli.parse(Args, old).config == cli.parse(Args, new).config == replace(
+        PRESETS["control"], delta=0.25, shaped_critic=True, dcn_every=3, shaping={"eta": 5.0})
+    err = capsys.readouterr().err
+    assert "note: --shaping.delta is now --delta" in err and "note: --shaping.dcn-every is now --dcn-every" in err
+    assert "--shaping.eta" not in err  # a flag of the shaping's own is no renamed one
+    assert cli.renamed_flags(["--shaping.deltas", "1"]) == ["--shaping.deltas", "1"]  # only whole names
 
 
 def test_fail_is_an_exit_with_a_one_line_error():

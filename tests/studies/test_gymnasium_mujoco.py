@@ -90,7 +90,7 @@ def test_actions_reach_gymnasium_scaled_only_where_brax_scales_them():
 #: every 2; episodes of at most 50 steps.
 TINY = replace(PRESETS["cpu"], env="inverted_pendulum", episode_length=50, delay=5, num_envs=8, unroll_length=16,
                num_minibatches=4, update_epochs=2, total_steps=8 * 16 * 4, policy_hidden=(16,), value_hidden=(16,),
-               shaping={"graph_nodes": 16, "dcn_steps": 2, "dcn_every": 2}, eval_envs=4)
+               dcn_every=2, shaping={"graph_nodes": 16, "dcn_steps": 2}, eval_envs=4)
 
 
 @pytest.fixture(scope="module")

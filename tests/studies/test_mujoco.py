@@ -29,21 +29,21 @@ def flat(text: str) -> str:
 # ---- the study's flags --------------------------------------------------------------------------
 
 def test_run_config_and_identity():
-    args = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--shaping.delta", "0.5", "--delay", "5",
+    args = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--delta", "0.5", "--delay", "5",
                                        "--out", "/tmp/somewhere", "--no-progress", "--compile-workers", "2"])
     for method in ("none", "gcn", "dcn"):
         cfg = args.run_config("hopper", method)
         assert cfg.env == "hopper" and cfg.method == method and cfg.delay == 5
-        assert cfg == replace(PRESETS["cpu"], env="hopper", delay=5, shaping={"delta": 0.5}, method=method)
+        assert cfg == replace(PRESETS["cpu"], env="hopper", delay=5, delta=0.5, method=method)
     identity = args.identity()
     # What a resume must repeat: the study's flags and the whole config, nested, as JSON.
     assert set(identity) == {"envs", "methods", "seeds", "seed_start", "undelayed_ppo", "constant_phi", "ppo_gae_lambdas",
                              "share_programs", "preset", "checkpoint_every", "config"}
     assert identity["envs"] == ["fast", "hopper"] and identity["config"]["delay"] == 5
-    assert identity["config"]["shaping"]["delta"] == 0.5 and identity["config"]["shaping"]["pagerank"]["mu"] == 0.01
+    assert identity["config"]["delta"] == 0.5 and identity["config"]["shaping"]["pagerank"]["mu"] == 0.01
     assert json.loads(json.dumps(identity)) == identity
     # Where the output goes and how it is shown is not part of it.
-    same = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--shaping.delta", "0.5", "--delay", "5"])
+    same = cli.parse(study.StudyArgs, ["--envs", "fast", "hopper", "--delta", "0.5", "--delay", "5"])
     assert same.identity() == identity and same != args
 
 
@@ -191,7 +191,7 @@ OURS, TYRO = "ours", "tyro"
     (["--total-steps", "5"], "total_steps=5 is less than one iteration's batch", OURS),
     (["--gamma", "0"], "gamma must lie in (0, 1]", OURS),
     (["--shaping.pagerank.mu", "1.5"], "mu must lie in the open interval (0, 1)", OURS),
-    (["--shaping.delta", "-0.1"], "delta must lie in [0, 1]", OURS),
+    (["--delta", "-0.1"], "delta must lie in [0, 1]", OURS),
     (["--methods", "none", "--shaping.graph-nodes", "100"], "power of two", OURS),  # checked for PPO too
     (["--gamma", "high"], "--gamma", TYRO),  # not a float
     (["--momentum", "0.9"], "--momentum", TYRO),  # not a flag
@@ -325,6 +325,32 @@ def test_bad_flags_fail_fast_with_one_line(tmp_path, args, message, status):
     else:
         assert message in flat(proc.stderr)
     assert not (tmp_path / "x").exists()
+
+
+def test_a_study_written_with_the_shaped_update_in_its_shaping_resumes(tmp_path):
+    """Before 2026-12-25 a study.json kept δ, A_Φ's form, the second critic and the fit period
+    in ``config.shaping`` (``shaping.delta``); it resumes as the same flags, and one of them
+    changed is still refused under its new name."""
+    args = cli.parse(study.StudyArgs, ["--out", str(tmp_path), "--envs", "fast", "--delta", "0.5", "--dcn-every", "2"])
+    seeds = [100, 101]
+    study.prepare_out(args, seeds)
+    saved = json.loads((tmp_path / "study.json").read_text())
+    config = saved["flags"]["config"]
+    for name in ("delta", "shaped_advantage", "shaped_critic", "dcn_every"):
+        config["shaping"][name] = config.pop(name)  # the layout of before
+    (tmp_path / "study.json").write_text(json.dumps(saved))
+    resumed = dataclasses.replace(args, resume=True)
+    assert study.prepare_out(resumed, seeds) == tmp_path
+    assert study.load_args(tmp_path)[0].config == args.config
+    other = dataclasses.replace(resumed, config=dataclasses.replace(args.config, delta=0.9))
+    with pytest.raises(SystemExit, match=r"different flags \(config.delta\)"):
+        study.prepare_out(other, seeds)
+    # A study recorded in that layout reads back (table3_v5's reference arms: A_comb at α = 0.6).
+    recorded = ROOT / "experiments" / "results" / "table3_v5" / "walker2d_reference"
+    assert '"delta"' in (recorded / "study.json").read_text()
+    loaded, _ = study.load_args(recorded)
+    assert (loaded.config.delta, loaded.config.shaped_advantage) == (0.6, "monte_carlo")
+    assert "delta" not in dataclasses.asdict(loaded.config.shaping)
 
 
 def test_a_study_written_before_a_config_field_existed_resumes_with_the_field_at_its_default(tmp_path):

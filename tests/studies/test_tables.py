@@ -117,6 +117,9 @@ def test_the_reference_recipe_is_named_in_the_report():
     assert "our recipe" in tables.recipe_note([shaped("dcn", "episode"), shaped("dcn", "trajectory")])
     assert tables.recipe_note([ppo, shaped("dcn", "trajectory")]) == ""  # ours: no note
     assert tables.recipe_note([ppo]) == ""
+    # Today's records keep δ beside the shaping, not in it; older ones (above) in it.
+    today = {"method": "dcn", "config": {"delta": 1.0, "shaping": {"graph_mode": "episode"}}}
+    assert "α = 0.6, 1)" in tables.recipe_note([shaped("dcn", "episode"), today])
 
 
 def test_a_run_sits_beside_an_anchor_only_at_the_anchors_budget():
