@@ -17,6 +17,7 @@ EXTRAS: dict[str, str] = {
     "mjx": "Brax and MuJoCo's MJX: the MJX envs and the trainer (dcnjax.rl), which is built on Brax's PPO networks",
     "mujoco": "EnvPool and Gymnasium's MuJoCo v5 tasks (dcnjax.envs.native_mujoco), with the trainer",
     "atari": "ale-py's Atari games (dcnjax.envs.atari), with the trainer",
+    "minatar": "MinAtar's five games in the program (dcnjax.envs.minatar: pgx's JAX port), with the trainer",
     "gymnasium": "Gymnasium, for the wrappers (dcnjax.gymnasium)",
     "sb3": "Stable-Baselines3, for its VecEnv wrapper (dcnjax.gymnasium.sb3)",
     "studies": "the studies (dcnjax.studies, experiments/): command lines, checkpoints, figures, statistics",

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from dcnjax import _extras, validation
-from dcnjax.envs import brax_compat
+from dcnjax.envs import brax_compat, delay as delay_lib
 
 _extras.require("mjx", "dcnjax.envs.mujoco (the MJX envs)", "brax", "mujoco", "mujoco.mjx")
 brax_compat.quiet_imports()  # before Brax imports MJX: without MJX's messages about its optional Warp backend
@@ -102,7 +102,8 @@ ENVIRONMENTS: dict[str, str] = {**MUJOCO_ENVS, **SMALL_ENVS}
 
 
 class DelayedRewardWrapper(brax_envs.Wrapper):
-    """Accumulate the reward and pay it every ``delay`` steps or at the episode's end.
+    """Accumulate the reward and pay it every ``delay`` steps or at the episode's end
+    (:func:`dcnjax.envs.delay.pay`).
 
     Must wrap an env whose ``done`` already includes truncation (Brax's ``EpisodeWrapper``), so
     that the accumulated reward is flushed at time limits too. The counters live in
@@ -119,26 +120,12 @@ class DelayedRewardWrapper(brax_envs.Wrapper):
     def reset(self, rng: jax.Array) -> brax_envs.State:
         state = self.env.reset(rng)
         zero = jnp.zeros_like(state.reward)
-        info = {
-            **state.info,
-            "delay_reward": zero,
-            "delay_steps": jnp.zeros_like(zero, jnp.int32),
-            "true_reward": zero,
-        }
-        return state.replace(reward=zero, info=info)
+        return state.replace(reward=zero, info={**state.info, **delay_lib.start(zero), "true_reward": zero})
 
     def step(self, state: brax_envs.State, action: jax.Array) -> brax_envs.State:
         state = self.env.step(state, action)
-        accumulated = state.info["delay_reward"] + state.reward
-        steps = state.info["delay_steps"] + 1
-        pay = (steps >= self.delay) | (state.done > 0)
-        info = {
-            **state.info,
-            "delay_reward": jnp.where(pay, 0.0, accumulated),
-            "delay_steps": jnp.where(pay, 0, steps),
-            "true_reward": state.reward,
-        }
-        return state.replace(reward=jnp.where(pay, accumulated, 0.0), info=info)
+        paid, counters = delay_lib.pay(state.info, state.reward, state.done, self.delay)
+        return state.replace(reward=paid, info={**state.info, **counters, "true_reward": state.reward})
 
 
 class NextObservationWrapper(brax_envs.Wrapper):
