@@ -44,7 +44,7 @@ from dcnjax.pagerank import PageRankOptions, PageRankResult
 OPERATORS: tuple[str, ...] = ("dcn", "gcn")
 POTENTIALS: tuple[str, ...] = ("beta", "alpha_beta")
 GRAPH_STATISTICS: tuple[str, ...] = ("running", "frozen")
-GRAPH_FEATURES: tuple[str, ...] = ("observation", "frame", "embedding")
+GRAPH_FEATURES: tuple[str, ...] = ("observation", "frame", "embedding", "flattened")
 POTENTIAL_CONTROLS: tuple[str, ...] = ("none", "shuffled", "constant")
 SHAPING_GRAPH_MODES: tuple[str, ...] = GRAPH_MODES + ("episode",)
 SHAPING_LABEL_MODES: tuple[str, ...] = LABEL_MODES + ("payout",)
@@ -117,11 +117,12 @@ class ShapingConfig:
     """How a state finds its node in abstract mode: random-projection signs or nearest centroid."""
     graph_decay: float = 1.0
     """Per-iteration decay of the graph's counts (1: none)."""
-    graph_features: Literal["observation", "frame", "embedding"] = "observation"
+    graph_features: Literal["observation", "frame", "embedding", "flattened"] = "observation"
     """What a state is to the graph: its observation (normalised as the policy sees it), or for
     pixels the newest frame average-pooled to graph_frame_size² cells, or the policy's embedding
-    (the CNN trunk's features, as φ_GCN's reference); frame and embedding features are
-    normalised by running statistics of their own (graph_statistics applies)."""
+    (the CNN trunk's features, as φ_GCN's reference), or the observation flattened (MinAtar's
+    10×10 grids of channels); frame, embedding and flattened features are normalised by running
+    statistics of their own (graph_statistics applies)."""
     graph_frame_size: int = 12
     """Side of the pooled frame (graph_features="frame"); it must divide the frame's side (84)."""
     graph_statistics: Literal["running", "frozen"] = "frozen"

@@ -6,7 +6,8 @@ observation shape and the action space, and whether it is stepped on the device 
 :mod:`dcnjax.envs.mujoco`, in the compiled program) or on the host (a
 :class:`~dcnjax.envs.host.HostVectorEnv`: Gymnasium's MuJoCo v5 tasks on EnvPool,
 :mod:`dcnjax.envs.native_mujoco`, or Atari, :mod:`dcnjax.envs.atari`), which decides the rollout
-that steps it. The reward delay has one owner, the env: an MJX env is built with the delay, a host
+that steps it. MinAtar's games (:mod:`dcnjax.envs.minatar`) step in the program too, as frames
+with discrete actions. The reward delay has one owner, the env: an MJX env is built with the delay, a host
 env applies its own, and :func:`training_envs` refuses a host env whose delay is not the run's.
 Every env pays two rewards, the delayed one and the per-step ``true_reward``; the trainer never
 delays or undoes a delay, it only picks which of the two a run learns from (an undelayed run
@@ -29,14 +30,18 @@ class Environments(NamedTuple):
     num_actions: int | None  # discrete actions (Atari), else None
     host: bool  # stepped on the host (a callback per step), not in the program
     delay: int  # the delay ``train`` pays its reward with (1: undelayed)
+    #: What reads the observations: "vector" (an MLP), "atari" (stacked 84×84 frames: the Nature
+    #: CNN) or "minatar" (10×10 grids of channels: pgx's MinAtar network).
+    observations: str = "vector"
 
 
 def training_envs(name: str, num_envs: int, *, delay: int, episode_length: int, eval_envs: int, env=None,
                   normalize_observations: bool = False, split_over_devices: bool = False) -> Environments:
     """The run's envs: ``env`` if given (an unbatched Brax-style env built like
-    :func:`dcnjax.envs.mujoco.make_env`'s, whose delay and episode length are its own, or a host
-    vector env of ``num_envs`` envs), else the env ``name`` (a Gymnasium v5 task on EnvPool, or
-    an MJX env) with ``delay`` and ``episode_length``."""
+    :func:`dcnjax.envs.mujoco.make_env`'s or a :class:`~dcnjax.envs.minatar.MinAtarEnv`, whose
+    delay and episode length are its own, or a host vector env of ``num_envs`` envs), else the env
+    ``name`` (a Gymnasium v5 task on EnvPool, a MinAtar game, or an MJX env) with ``delay`` and
+    ``episode_length``."""
     from dcnjax.envs import native_mujoco
 
     if env is None and native_mujoco.is_native(name):  # Gymnasium's MuJoCo v5 on EnvPool
@@ -45,7 +50,18 @@ def training_envs(name: str, num_envs: int, *, delay: int, episode_length: int, 
         check_host_env(env, num_envs, delay, eval_envs, normalize_observations, split_over_devices)
         evaluation = env.evaluation_env(eval_envs) if eval_envs else None
         return Environments(env, evaluation, tuple(env.observation_shape), None if env.num_actions is not None else
-                            env.action_size, env.num_actions, host=True, delay=env.delay)
+                            env.action_size, env.num_actions, host=True, delay=env.delay,
+                            observations="atari" if env.frames else "vector")
+    from dcnjax.envs import minatar
+
+    if env is None and minatar.is_game(name):
+        env = minatar.make_env(name, delay=delay, episode_length=episode_length)
+    if isinstance(env, minatar.MinAtarEnv):  # in the program, frames of boolean channels, discrete actions
+        if split_over_devices:
+            raise ValueError("a MinAtar env is not split over a device mesh (one device runs it)")
+        evaluation = minatar.EvaluationEnv(env, eval_envs) if eval_envs else None
+        return Environments(minatar.TrainingEnv(env, num_envs), evaluation, env.observation_shape, None,
+                            env.num_actions, host=False, delay=env.delay, observations="minatar")
     from dcnjax.envs import mujoco
 
     base = env if env is not None else mujoco.make_env(name, delay=delay, episode_length=episode_length)

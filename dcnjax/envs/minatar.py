@@ -137,6 +137,10 @@ class TrainingEnv:
     ended in a step starts a fresh one from its own key, and ``info["next_obs"]`` keeps the
     observation the step produced (the true successor)."""
 
+    #: Each episode starts from a fresh draw of its env's key: no start states to refresh
+    #: (:func:`dcnjax.rl.rollout.collect` refreshes Brax's auto-reset's).
+    fresh_starts = True
+
     def __init__(self, env: MinAtarEnv, num_envs: int):
         validation.check_positive_int("num_envs", num_envs)
         self.env, self.num_envs = env, num_envs

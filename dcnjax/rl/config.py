@@ -16,7 +16,7 @@ import typing
 from typing import Any, Literal
 
 from dcnjax import validation
-from dcnjax.envs import atari, native_mujoco
+from dcnjax.envs import atari, minatar, native_mujoco
 from dcnjax.envs.mujoco import ENVIRONMENTS
 from dcnjax.rl import evaluation, health
 from dcnjax.rl.policy import ACTIVATIONS
@@ -25,6 +25,7 @@ from dcnjax.shaping import ShapingConfig, reference_recipe
 
 METHODS: tuple[str, ...] = ("none", "gcn", "dcn")
 SHAPED_ADVANTAGES: tuple[str, ...] = ("gae", "monte_carlo")
+EVAL_POLICIES: tuple[str, ...] = ("deterministic", "sampled")
 #: The fields of :class:`TrainConfig` that say how a shaping run's update uses F; plain PPO
 #: ignores them (:mod:`dcnjax.rl.arms` lets its runs share a program whatever they hold).
 SHAPED_UPDATE: tuple[str, ...] = ("delta", "shaped_advantage", "shaped_critic", "dcn_every")
@@ -96,6 +97,9 @@ class TrainConfig:
     """Weight of the entropy bonus."""
     value_coef: float = 0.5
     """Weight of the value loss."""
+    value_clip: bool = False
+    """Clip the critic's change to ±clip_eps around its values at collection, its error the larger
+    of the clipped and unclipped one (PureJaxRL's and pgx's MinAtar PPO; CleanRL's clip_vloss)."""
     max_grad_norm: float = 1.0
     """Global-norm clip of the gradient (inf: none, as Brax's PPO), of each network's or of all
     together (--grad-clip)."""
@@ -134,6 +138,9 @@ class TrainConfig:
     so at least 10 evaluations); the last update is always evaluated."""
     eval_envs: int = 128
     """Fresh environments each evaluation plays one full episode in (0: no evaluation)."""
+    eval_policy: Literal["deterministic", "sampled"] = "deterministic"
+    """How the evaluated policy acts: its deterministic action (the mean or the likeliest), or
+    sampled as in training (pgx's MinAtar PPO's evaluation)."""
     on_nonfinite: Literal["skip", "stop"] = "skip"
     """On a NaN/inf (or unconverged PageRank): skip the bad update and count it, or stop (dcnjax.rl.health)."""
     delta: float = 0.9
@@ -202,10 +209,12 @@ def _positive(name: str, value) -> None:
 
 def validate(c: TrainConfig) -> None:
     """Raise ``ValueError`` with a one-line message for the first invalid field of ``c``."""
-    if c.env not in ENVIRONMENTS and not native_mujoco.is_native(c.env) and not atari.is_game(c.env):
+    if (c.env not in ENVIRONMENTS and not native_mujoco.is_native(c.env) and not atari.is_game(c.env)
+            and not minatar.is_game(c.env)):
         raise ValueError(
             f"unknown environment {c.env!r}; valid names: {', '.join(sorted(ENVIRONMENTS))}, Gymnasium's "
-            f"{', '.join(native_mujoco.NATIVE_ENVS)} (EnvPool), or an Atari game of ale-py"
+            f"{', '.join(native_mujoco.NATIVE_ENVS)} (EnvPool), a MinAtar game "
+            f"({', '.join(minatar.PREFIX + g for g in minatar.GAMES)}) or an Atari game of ale-py"
             + (f"; {note}" if (note := atari.missing_ale_py()) else "")
         )
     if not (c.shaping is None or isinstance(c.shaping, ShapingConfig)):
@@ -217,6 +226,9 @@ def validate(c: TrainConfig) -> None:
     validation.check_choice("advantage_normalization", c.advantage_normalization, ADVANTAGE_NORMALIZATIONS)
     validation.check_choice("policy_distribution", c.policy_distribution, POLICY_DISTRIBUTIONS)
     validation.check_choice("shaped_advantage", c.shaped_advantage, SHAPED_ADVANTAGES)
+    validation.check_choice("eval_policy", c.eval_policy, EVAL_POLICIES)
+    if not isinstance(c.value_clip, bool):
+        raise ValueError(f"value_clip must be True or False, got {c.value_clip!r}")
     validation.check_unit_interval("delta", c.delta)
     if not isinstance(c.shaped_critic, bool):
         raise ValueError(f"shaped_critic must be True or False, got {c.shaped_critic!r}")
@@ -298,6 +310,29 @@ def _atari(**settings) -> TrainConfig:
     return TrainConfig(**{**table1, **settings})
 
 
+def _minatar(*, num_envs: int = 4096, total_steps: int = 20_000_000, minibatch_size: int = 4096, eval_envs: int = 100,
+             eval_every: int = 1, **settings) -> TrainConfig:
+    """pgx's MinAtar PPO (``examples/minatar-ppo/train.py``, PureJaxRL's PPO; the anchor of issue
+    52) in our terms: 4096 envs × 128 steps, 3 epochs of minibatches of 4,096, lr 3e-4 (Adam ε
+    1e-5), γ 0.99, λ 0.95, clip 0.2 (the critic's too), entropy 0.01, value 0.5, one global
+    gradient norm of 0.5, advantages standardised per minibatch; no observation or reward
+    normalisation, MinAtar's sticky actions (0.1) and no delay; 100 fresh episodes after every
+    update, the policy sampled; 20M env steps. The policy is pgx's network
+    (:func:`dcnjax.rl.policy.minatar_actor_critic`, picked by the env); the graph reads the
+    observations (10×10 grids of channels). MinAtar's games end on their own; the time limit
+    of 100,000 steps is far beyond any episode of them (experiments/results/minatar_fidelity)."""
+    unroll = 128
+    anchor = dict(
+        env="minatar-breakout", delay=1, episode_length=100_000, num_envs=num_envs, unroll_length=unroll,
+        num_minibatches=num_envs * unroll // minibatch_size, update_epochs=3, learning_rate=3e-4, gamma=0.99,
+        gae_lambda=0.95, clip_eps=0.2, value_clip=True, entropy_coef=0.01, value_coef=0.5, max_grad_norm=0.5,
+        grad_clip="global", adam_eps=1e-5, advantage_normalization="minibatch", normalize_observations=False,
+        normalize_rewards=False, eval_envs=eval_envs, eval_every=eval_every, eval_policy="sampled",
+        total_steps=total_steps, shaping=ShapingConfig(graph_features="flattened"),
+    )
+    return TrainConfig(**{**anchor, **settings})
+
+
 #: Named presets. ``brax``: massively parallel MJX settings (many envs, short unrolls) for one
 #: GPU, the shaping study's so far. ``brax_halfcheetah``, ``brax_ant``, ``brax_humanoid``:
 #: Brax's published PPO settings for those envs (:func:`_brax_published`). ``paper``: our PPO at
@@ -317,7 +352,9 @@ def _atari(**settings) -> TrainConfig:
 #: ``cpu``: a small configuration that finishes on a laptop-class CPU in minutes. ``control``:
 #: the positive control on the delayed-reward corridor (small enough for a test). ``atari``: the
 #: seed's Atari setting (:func:`_atari`), 10M agent steps; ``atari_cpu``: the same at 32 steps
-#: an unroll and 6,144 agent steps, for a laptop-class CPU.
+#: an unroll and 6,144 agent steps, for a laptop-class CPU. ``minatar``: pgx's MinAtar PPO
+#: (:func:`_minatar`), 20M env steps; ``minatar_cpu``: the same at 64 envs, minibatches of 1,024
+#: and 40 updates (327,680 env steps), evaluated on 32 episodes every 4th update, for a CPU.
 PRESETS: dict[str, TrainConfig] = {
     "brax": TrainConfig(),
     "brax_halfcheetah": _brax_published(
@@ -349,6 +386,8 @@ PRESETS: dict[str, TrainConfig] = {
     "atari_cpu": _atari(
         unroll_length=32, total_steps=8 * 32 * 24, shaping=ShapingConfig(graph_features="frame", graph_nodes=128),
     ),
+    "minatar": _minatar(),
+    "minatar_cpu": _minatar(num_envs=64, total_steps=64 * 128 * 40, minibatch_size=1024, eval_envs=32, eval_every=4),
     "cpu": TrainConfig(
         num_envs=24, unroll_length=32, num_minibatches=4, update_epochs=4, total_steps=150_000,
         policy_hidden=(64, 64), value_hidden=(64, 64), shaping=ShapingConfig(graph_nodes=128), eval_envs=16,

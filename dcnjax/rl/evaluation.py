@@ -23,16 +23,22 @@ from dcnjax.rl.policy import ActorCritic
 
 
 def evaluate(
-    eval_env, actor: ActorCritic, params: Any, normalizer: Any, key: jax.Array, max_steps: int
+    eval_env, actor: ActorCritic, params: Any, normalizer: Any, key: jax.Array, max_steps: int, sampled: bool = False
 ) -> tuple[jax.Array, jax.Array]:
     """Mean and std over ``eval_env``'s environments of one episode's undelayed return.
 
     ``eval_env`` is :func:`dcnjax.envs.mujoco.evaluation_env`'s (or a host env's); an episode ends at its first ``done`` (a
     termination or the time limit), and steps after it add nothing. The loop stops when every
-    episode has ended, or after ``max_steps`` steps.
+    episode has ended, or after ``max_steps`` steps. The policy acts deterministically, or with
+    ``sampled`` as in training (step ``t`` with ``fold_in(key, t)``; pgx's MinAtar PPO's protocol).
     """
     if actor.deterministic is None:
         raise ValueError("evaluation needs the actor-critic's deterministic action (ActorCritic.deterministic)")
+    if sampled:
+        key, k_act = jax.random.split(key)
+        policy = lambda obs, t: actor.act(params, normalizer, obs, jax.random.fold_in(k_act, t)).action
+    else:
+        policy = lambda obs, t: actor.deterministic(params, normalizer, obs)
     state = eval_env.reset(key)
     zeros = jnp.zeros(state.reward.shape)
 
@@ -42,7 +48,7 @@ def evaluate(
 
     def step(carry):
         state, returns, active, t = carry
-        state = eval_env.step(state, actor.deterministic(params, normalizer, state.obs))
+        state = eval_env.step(state, policy(state.obs, t))
         # A finished episode's state may go on to anything (even NaN): select, do not multiply.
         returns = returns + jnp.where(active, state.info["true_reward"], 0.0)
         return state, returns, active & (state.done == 0), t + 1

@@ -5,7 +5,8 @@ parameters, an action sampled with its log-probability, the log-probability and 
 stored action, and the critics' values. :func:`mlp_actor_critic` builds Brax's PPO networks
 (MLPs, a tanh-normal distribution, observations normalised by Brax's running statistics);
 :func:`cnn_actor_critic` the Nature-CNN actor-critic of PPO on Atari (a shared convolutional
-trunk, a :class:`CategoricalDistribution` over discrete actions, pixels scaled to [0, 1]).
+trunk, a :class:`CategoricalDistribution` over discrete actions, pixels scaled to [0, 1]);
+:func:`minatar_actor_critic` pgx's MinAtar PPO network, on the same frame (:func:`trunk_actor_critic`).
 
 Parameters are a dict ``{"policy", "value", "shaped_value"}``; ``shaped_value`` is the second
 critic that ``ShapingConfig.shaped_critic`` trains on r + F (always built, so every method's
@@ -389,17 +390,68 @@ def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int, conv: str |
     conv = conv or default_conv()
     if conv not in CONV_IMPLEMENTATIONS:
         raise ValueError(f"conv must be one of {', '.join(CONV_IMPLEMENTATIONS)}, got {conv!r}")
-    trunk, actor, critic = NatureTrunk(conv), _Head(num_actions, 0.01), _Head(1, 1.0)
+    return trunk_actor_critic(NatureTrunk(conv), _Head(num_actions, 0.01), _Head(1, 1.0),
+                              jnp.zeros((1, *frame_shape), jnp.uint8), num_actions)
+
+
+class MinAtarTrunk(nn.Module):
+    """The convolutional trunk of pgx's MinAtar PPO (``examples/minatar-ppo``, PureJaxRL's): 32
+    2×2 convolutions (same padding) and a ReLU, a 2×2 average pool, dense 64 and a ReLU; Haiku's
+    default initialisation (the convolution's a truncated normal of variance 1/fan-in, the dense
+    layer's a truncated normal of std 1/√fan-in; zero biases). Input ``(..., 10, 10, channels)``."""
+
+    @nn.compact
+    def __call__(self, obs):
+        lead, x = obs.shape[:-3], jnp.asarray(obs, jnp.float32).reshape((-1,) + obs.shape[-3:])
+        x = nn.Conv(32, (2, 2), padding="SAME", kernel_init=nn.initializers.variance_scaling(
+            1.0, "fan_in", "truncated_normal"))(x)
+        x = nn.avg_pool(nn.relu(x), (2, 2), strides=(2, 2), padding="VALID")
+        x = x.reshape(x.shape[0], -1)
+        return nn.relu(_haiku_dense(64, x.shape[-1])(x)).reshape(lead + (64,))
+
+
+def _haiku_dense(features: int, fan_in: int) -> nn.Dense:
+    """A dense layer initialised as Haiku's ``hk.Linear``: a truncated normal of std 1/√fan-in
+    (cut at ±2 std, its std not corrected), zero bias."""
+    return nn.Dense(features, kernel_init=nn.initializers.truncated_normal(1.0 / np.sqrt(fan_in)))
+
+
+class _MinAtarHead(nn.Module):
+    """A head of pgx's MinAtar PPO on the trunk's features: dense 64, tanh, dense 64, tanh, dense
+    ``outputs`` (Haiku's initialisation)."""
+
+    outputs: int
+
+    @nn.compact
+    def __call__(self, features):
+        x = jnp.tanh(_haiku_dense(64, features.shape[-1])(features))
+        x = jnp.tanh(_haiku_dense(64, 64)(x))
+        return _haiku_dense(self.outputs, 64)(x)
+
+
+def minatar_actor_critic(obs_shape: tuple[int, ...], num_actions: int) -> ActorCritic:
+    """pgx's MinAtar PPO network (the anchor of ``--preset minatar``): a :class:`MinAtarTrunk`
+    shared by the policy's head (``num_actions`` logits) and the critics'. ``obs_shape``: one
+    observation's, ``(10, 10, channels)``."""
+    return trunk_actor_critic(MinAtarTrunk(), _MinAtarHead(num_actions), _MinAtarHead(1),
+                              jnp.zeros((1, *obs_shape), jnp.float32), num_actions)
+
+
+def trunk_actor_critic(trunk: nn.Module, actor: nn.Module, critic: nn.Module, sample: jax.Array,
+                       num_actions: int) -> ActorCritic:
+    """An actor-critic over discrete actions whose policy head and critics read one ``trunk``'s
+    features. The trunk lives in ``params["policy"]``; the value loss trains it too, through the
+    critic reading it. ``normalizer`` is ignored. ``sample``: one observation, batched, for the
+    shapes."""
     dist = CategoricalDistribution(num_actions)
-    frames = jnp.zeros((1, *frame_shape), jnp.uint8)
 
     # Under vmap over seeds, orthogonal initialisation batches its QR decompositions, which
     # XLA:CPU runs so slowly that it seems to hang (minutes for 3 seeds): one seed at a time.
     @jax.custom_batching.sequential_vmap
     def init(k_policy, k_value, k_shaped_value):
         k_trunk, k_actor = jax.random.split(k_policy)
-        trunk_params = trunk.init(k_trunk, frames)
-        features = trunk.apply(trunk_params, frames)
+        trunk_params = trunk.init(k_trunk, sample)
+        features = trunk.apply(trunk_params, sample)
         return {
             "policy": {"trunk": trunk_params, "actor": actor.init(k_actor, features)},
             "value": critic.init(k_value, features),

@@ -31,6 +31,7 @@ class PPOBatch:
     advantage: jax.Array  # what the surrogate is weighted by (standardised, or the δ-mix)
     target: jax.Array  # the critic's value target (environment reward)
     shaped_target: jax.Array  # the second critic's (r + F), used only with a shaped critic
+    value: jax.Array | None = None  # the critic's values when the batch was collected (value clipping only)
 
 
 #: How ``max_grad_norm`` clips: each network's gradient on its own, or all parameters' together.
@@ -69,19 +70,25 @@ def learning_rate(base: float, schedule: str, total_steps: int) -> float | optax
 
 def loss(
     params, normalizer, batch: PPOBatch, key, *, actor: ActorCritic, clip_eps: float, value_coef: float,
-    entropy_coef: float, shaped_critic: bool, minibatch_advantages: bool = False,
+    entropy_coef: float, shaped_critic: bool, minibatch_advantages: bool = False, value_clip: float | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """PPO's clipped surrogate − value loss − entropy bonus on one minibatch (Schulman et al. 2017):
     L = −E[min(ρ A, clip(ρ, 1 ± ε) A)] + c_v · ½E[(G − V)²] − c_e · H, ρ = π(a|s) / π_old(a|s).
     With ``minibatch_advantages`` the minibatch's A is standardised again, (A − mean) / (std +
-    1e-8) over the minibatch, as CleanRL's PPO does."""
+    1e-8) over the minibatch, as CleanRL's PPO does. With ``value_clip`` (c) the critic's error
+    is the larger of (G − V)² and (G − V_c)², V_c = V_old + clip(V − V_old, ±c) (PureJaxRL's,
+    CleanRL's ``clip_vloss``; ``batch.value`` holds V_old)."""
     log_prob, entropy = actor.evaluate(params, normalizer, batch.obs, batch.raw_action, key)
     ratio = jnp.exp(log_prob - batch.log_prob)
     adv = standardize(batch.advantage) if minibatch_advantages else batch.advantage
     clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
     policy_loss = -jnp.mean(jnp.minimum(ratio * adv, clipped * adv))
     v, v_shaped = actor.values(params, normalizer, batch.obs, shaped_critic)
-    value_loss = 0.5 * jnp.mean((batch.target - v) ** 2)
+    if value_clip is None:
+        value_loss = 0.5 * jnp.mean((batch.target - v) ** 2)
+    else:
+        v_clipped = batch.value + jnp.clip(v - batch.value, -value_clip, value_clip)
+        value_loss = 0.5 * jnp.mean(jnp.maximum((batch.target - v) ** 2, (batch.target - v_clipped) ** 2))
     if shaped_critic:
         value_loss = value_loss + 0.5 * jnp.mean((batch.shaped_target - v_shaped) ** 2)
     entropy = jnp.mean(entropy)

@@ -69,8 +69,9 @@ def collect(
     batch finished and the :class:`Rollout`.
     """
     k_reset, key = jax.random.split(key)
-    with jax.named_scope("reset_states"):
-        env_state = split(brax_compat.refresh_reset_states(env, env_state, k_reset))
+    if not getattr(env, "fresh_starts", False):  # an env that draws each start itself needs no refresh
+        with jax.named_scope("reset_states"):
+            env_state = split(brax_compat.refresh_reset_states(env, env_state, k_reset))
 
     def step(carry, k):
         env_state, running, finished = carry

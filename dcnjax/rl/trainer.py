@@ -79,7 +79,13 @@ from dcnjax.rl import arms as arms_lib, devices as devices_lib, diagnostics, eva
 from dcnjax.rl import reward_normalization as reward_norm, rollout as rollout_lib
 from dcnjax.rl.advantages import gae, mix_advantages, monte_carlo_advantage, standardize
 from dcnjax.rl.config import TrainConfig
-from dcnjax.rl.policy import ActorCritic, cnn_actor_critic, gaussian_actor_critic, mlp_actor_critic
+from dcnjax.rl.policy import (
+    ActorCritic,
+    cnn_actor_critic,
+    gaussian_actor_critic,
+    minatar_actor_critic,
+    mlp_actor_critic,
+)
 from dcnjax.rl.rollout import FinishedEpisodes, RecentReturns, Rollout, RunningReturns
 
 Metrics = dict[str, jax.Array]
@@ -162,7 +168,7 @@ def graph_features(shaping: shaping_lib.ShapingConfig, actor: ActorCritic, obs_s
         if len(obs_shape) != 1:
             raise ValueError(
                 f"graph_features='observation' needs vector observations, got shape {obs_shape}; "
-                "use 'frame' or 'embedding' for pixels"
+                "use 'frame' or 'embedding' for pixels, 'flattened' for MinAtar's grids"
             )
         return None
     if shaping.graph_features == "frame":
@@ -170,6 +176,9 @@ def graph_features(shaping: shaping_lib.ShapingConfig, actor: ActorCritic, obs_s
             raise ValueError(f"graph_features='frame' needs frame stacks (stack, H, W), got shape {obs_shape}")
         graph_lib.pooled_frame(jnp.zeros((1, *obs_shape), jnp.uint8), shaping.graph_frame_size)  # checks the size
         return lambda params, normalizer, obs: graph_lib.pooled_frame(obs, shaping.graph_frame_size)
+    if shaping.graph_features == "flattened":
+        size = len(obs_shape)
+        return lambda params, normalizer, obs: jnp.asarray(obs, jnp.float32).reshape(obs.shape[:obs.ndim - size] + (-1,))
     if actor.features is None:
         raise ValueError("graph_features='embedding' needs an actor-critic with features (cnn_actor_critic, or "
                          "gaussian_actor_critic: --policy-distribution gaussian)")
@@ -282,7 +291,9 @@ def make_trainer(
                                  eval_envs=config.eval_envs, env=env, normalize_observations=config.normalize_observations,
                                  split_over_devices=mesh is not None)
     obs_shape = envs.observation_shape
-    if envs.num_actions is not None:  # frames and discrete actions (Atari)
+    if envs.observations == "minatar":  # 10×10 grids of channels and discrete actions
+        actor = actor_critic or minatar_actor_critic(obs_shape, envs.num_actions)
+    elif envs.num_actions is not None:  # frames and discrete actions (Atari)
         actor = actor_critic or cnn_actor_critic(obs_shape, envs.num_actions)
     else:
         actor = actor_critic or continuous_actor_critic(config, obs_shape[0], envs.action_size)
@@ -303,6 +314,7 @@ def make_trainer(
             ppo.loss, actor=actor, clip_eps=config.clip_eps, value_coef=config.value_coef,
             entropy_coef=config.entropy_coef, shaped_critic=shaping is not None and config.shaped_critic,
             minibatch_advantages=config.advantage_normalization == "minibatch",
+            value_clip=config.clip_eps if config.value_clip else None,
         ),
         features=graph_features(shaping, actor, obs_shape) if shaping is not None else None,
         shaper=make_shaper(
@@ -548,7 +560,7 @@ def learn(setup: Setup, ts: TrainState, traj: Rollout, reward, index, k_ppo):
         shaping_stats.update(advantage_stats)
         # A plain-PPO run of a shared program reports no shaping, as a plain-PPO program.
         stats.update({k: jnp.where(ts.arm.shaped, v, 0.0) for k, v in shaping_stats.items()})
-    batch = to_batch(config, traj, advantage, targets, shaped_targets)
+    batch = to_batch(config, traj, advantage, targets, shaped_targets, v)
     with jax.named_scope("ppo_update"):
         params, opt_state, ppo_info = ppo.update(
             ts.params, ts.opt_state, normalizer, setup.split(batch), k_ppo, optimizer=setup.optimizer,
@@ -560,11 +572,12 @@ def learn(setup: Setup, ts: TrainState, traj: Rollout, reward, index, k_ppo):
     return ts, stats, health.mask(ok)
 
 
-def to_batch(config: TrainConfig, traj: Rollout, advantage, targets, shaped_targets) -> ppo.PPOBatch:
+def to_batch(config: TrainConfig, traj: Rollout, advantage, targets, shaped_targets, v) -> ppo.PPOBatch:
     flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])
     return ppo.PPOBatch(
         obs=flat(traj.obs), raw_action=flat(traj.raw_action), log_prob=flat(traj.log_prob),
         advantage=flat(advantage), target=flat(targets), shaped_target=flat(shaped_targets),
+        value=flat(v) if config.value_clip else None,
     )
 
 
@@ -621,7 +634,8 @@ def evaluate(setup: Setup, ts: TrainState, index, key) -> Metrics:
         return nan
 
     def play(ts):
-        mean, std = evaluation.evaluate(setup.eval_env, setup.actor, ts.params, ts.normalizer, key, config.episode_length)
+        mean, std = evaluation.evaluate(setup.eval_env, setup.actor, ts.params, ts.normalizer, key, config.episode_length,
+                                        sampled=config.eval_policy == "sampled")
         return {"eval_return": mean, "eval_return_std": std}
 
     due = evaluation.schedule(index, warmup=config.warmup_batches, num_iterations=config.num_iterations,

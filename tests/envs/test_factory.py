@@ -35,3 +35,14 @@ def test_a_host_env_applies_its_own_delay_and_the_run_must_agree():
     assert (envs.delay, envs.host) == (5, True)
     with pytest.raises(ValueError, match="delay must be 1 with this host env"):
         factory.training_envs("ignored", 4, delay=5, env=host_env(1), **KW)
+
+
+def test_a_minatar_env_steps_in_the_program_and_is_read_by_pgxs_network():
+    pytest.importorskip("pgx")
+    envs = factory.training_envs("minatar-seaquest", 4, delay=3, episode_length=1000, eval_envs=2)
+    assert (envs.host, envs.delay, envs.observations, envs.num_actions, envs.observation_shape) == (
+        False, 3, "minatar", 6, (10, 10, 10))
+    assert envs.train.fresh_starts and envs.evaluation.num_envs == 2
+    with pytest.raises(ValueError, match="not split over a device mesh"):
+        factory.training_envs("minatar-seaquest", 4, delay=3, episode_length=1000, eval_envs=0, split_over_devices=True)
+    assert factory.training_envs("fast", 4, delay=1, **KW).observations == "vector"

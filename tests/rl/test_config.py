@@ -131,11 +131,34 @@ def test_presets():
     assert control.env == "corridor" and control.delta == 0.5 and not control.shaped_critic
     assert (control.shaping.graph_nodes, control.shaping.graph_assignment) == (64, "centroids")
     assert preset("cpu").shaping.graph_nodes == 128
-    names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, reference, atari, atari_cpu, cpu, control"
+    names = "brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, reference, atari, atari_cpu, minatar, minatar_cpu, cpu, control"
     assert ", ".join(PRESETS) == names
     for name in ("gpu", "seed"):  # "seed" is now "paper"
         with pytest.raises(ValueError, match=f"unknown preset '{name}'; valid presets: {names}"):
             preset(name)
+
+
+def test_the_minatar_preset_is_pgxs_minatar_ppo():
+    """pgx's examples/minatar-ppo/train.py at its defaults (experiments/results/minatar_anchor):
+    4096 envs × 128 steps, 3 epochs of minibatches of 4,096, lr 3e-4, Adam ε 1e-5, global norm
+    0.5, clip 0.2 for the policy and the critic, entropy 0.01, value 0.5, γ 0.99, λ 0.95, 38
+    updates over 20M steps, 100 sampled evaluation episodes after each."""
+    m = preset("minatar")
+    assert (m.env, m.delay, m.num_envs, m.unroll_length, m.update_epochs) == ("minatar-breakout", 1, 4096, 128, 3)
+    assert m.batch_size // m.num_minibatches == 4096 and m.num_iterations == 38 == 20_000_000 // 4096 // 128
+    assert (m.learning_rate, m.learning_rate_schedule, m.adam_eps, m.max_grad_norm, m.grad_clip) == (
+        3e-4, "constant", 1e-5, 0.5, "global")
+    assert (m.clip_eps, m.value_clip, m.entropy_coef, m.value_coef, m.gamma, m.gae_lambda) == (
+        0.2, True, 0.01, 0.5, 0.99, 0.95)
+    assert (m.normalize_observations, m.normalize_rewards, m.advantage_normalization) == (False, False, "minibatch")
+    assert (m.eval_envs, m.eval_every, m.eval_policy, m.shaping.graph_features) == (100, 1, "sampled", "flattened")
+    cpu = preset("minatar_cpu")
+    assert (cpu.num_envs, cpu.batch_size // cpu.num_minibatches, cpu.num_iterations) == (64, 1024, 40)
+    assert dataclasses.replace(cpu, num_envs=4096, total_steps=m.total_steps, num_minibatches=m.num_minibatches,
+                               eval_envs=100, eval_every=1) == m  # nothing else differs
+    assert preset("minatar", env="minatar-seaquest").env == "minatar-seaquest"
+    with pytest.raises(ValueError, match="a MinAtar game"):
+        preset("minatar", env="minatar-pong")
 
 
 def test_preset_takes_replace_arguments():

@@ -12,7 +12,7 @@ from brax.envs.wrappers.training import EpisodeWrapper
 from dcnjax.envs import mujoco as envs
 from dcnjax.rl import evaluation, trainer
 from dcnjax.rl.config import replace
-from dcnjax.rl.policy import ActorCritic
+from dcnjax.rl.policy import Action, ActorCritic
 
 
 class Lifetimes(Env):
@@ -75,6 +75,24 @@ def test_evaluate_stops_at_max_steps_and_needs_a_deterministic_action():
     assert mean == pytest.approx(expected_returns(lives, 0.0, 2).mean())
     with pytest.raises(ValueError, match="deterministic action"):
         evaluation.evaluate(env, constant_actor(0.0)._replace(deterministic=None), None, None, jax.random.PRNGKey(0), 2)
+
+
+def test_a_sampled_evaluation_acts_as_in_training():
+    """``sampled``: the policy's own draws (a coin here: action 0 or 1 with equal odds, so each
+    episode's return is its steps' sum plus a binomial count); the deterministic one always 0.5."""
+    draws = lambda params, normalizer, obs, key: Action(
+        action=jax.random.bernoulli(key, 0.5, obs.shape[:-1] + (1,)).astype(jnp.float32), raw_action=None, log_prob=None)
+    actor = constant_actor(0.5)._replace(act=draws)
+    env = envs.evaluation_env(envs.DelayedRewardWrapper(EpisodeWrapper(Lifetimes(), 100, action_repeat=1), 1), 512)
+    key = jax.random.PRNGKey(7)
+    lives = np.asarray(jax.vmap(Lifetimes().reset)(jax.random.split(jax.random.split(key)[1], 512)).obs[:, 1])
+    sampled, _ = evaluation.evaluate(env, actor, None, None, key, max_steps=100, sampled=True)
+    # E[return] = Σ (t + 1) + 0.5 · steps: the deterministic 0.5's mean, reached by draws of 0 and 1.
+    want = expected_returns(lives, 0.5, 100).mean()
+    assert float(sampled) == pytest.approx(want, abs=float(4 * np.sqrt(np.mean(lives) / 4 / 512)))
+    again, _ = evaluation.evaluate(env, actor, None, None, key, max_steps=100, sampled=True)
+    other, _ = evaluation.evaluate(env, actor, None, None, jax.random.PRNGKey(8), max_steps=100, sampled=True)
+    assert again == sampled and other != sampled  # the key alone draws
 
 
 @pytest.mark.parametrize("num_updates, every", [(1, 1), (9, 1), (10, 1), (25, 2), (100, 10), (103, 10)])

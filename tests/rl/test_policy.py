@@ -10,7 +10,8 @@ from brax.training.acme import running_statistics, specs
 from scipy import special, stats
 
 from dcnjax.rl.policy import (
-    CONV_IMPLEMENTATIONS, NETWORKS, Action, CategoricalDistribution, cnn_actor_critic, mlp_actor_critic, strided_conv,
+    CONV_IMPLEMENTATIONS, NETWORKS, Action, CategoricalDistribution, cnn_actor_critic, minatar_actor_critic,
+    mlp_actor_critic, strided_conv,
 )
 
 OBS, ACT, BATCH = 3, 2, 5
@@ -242,6 +243,43 @@ def test_cnn_actor_critic_matches_a_numpy_forward_pass_and_shares_its_trunk(conv
     grads = jax.grad(lambda p: actor.values(p, None, jnp.asarray(frames), False)[0].sum())(params)
     size = lambda tree: sum(float(jnp.abs(g).sum()) for g in jax.tree.leaves(tree))
     assert size(grads["policy"]["trunk"]) > 0 and size(grads["policy"]["actor"]) == 0
+
+
+def test_minatar_actor_critic_is_pgxs_network_with_haikus_initialisation():
+    """pgx's MinAtar PPO network against a numpy forward pass (2×2 same-padded convolution, ReLU,
+    2×2 average pool, dense 64 ReLU, then tanh heads), and Haiku's default initialisation:
+    the convolution's kernel of variance 1/fan-in, each dense kernel of std 1/√fan-in times a
+    two-sided 2σ truncated normal's std, 0.880 (Haiku does not correct it), zero biases."""
+    actor = minatar_actor_critic((10, 10, 4), 3)
+    params = actor.init(*jax.random.split(jax.random.key(0), 3))
+    trunk = params["policy"]["trunk"]["params"]
+    kernel = np.asarray(trunk["Conv_0"]["kernel"])
+    assert kernel.shape == (2, 2, 4, 32) and np.std(kernel) == pytest.approx(1 / np.sqrt(16), rel=0.15)
+    dense = np.asarray(trunk["Dense_0"]["kernel"])  # 5·5·32 = 800 inputs
+    assert dense.shape == (800, 64) and np.std(dense) == pytest.approx(0.880 / np.sqrt(800), rel=0.05)
+    assert np.abs(dense).max() <= 2 / np.sqrt(800) + 1e-6  # cut at 2σ
+    assert all(float(np.abs(b).max()) == 0 for b in jax.tree.leaves(params) if b.ndim == 1)
+    obs = (np.random.default_rng(1).random((3, 10, 10, 4)) < 0.2).astype(np.float32)
+    # numpy: same padding of a 2×2 kernel pads one row and column after (XLA's and Haiku's).
+    x = np.pad(obs.astype(np.float64), ((0, 0), (0, 1), (0, 1), (0, 0)))
+    conv = sum(np.einsum("nhwc,cf->nhwf", x[:, i:i + 10, j:j + 10], kernel[i, j].astype(np.float64))
+               for i in range(2) for j in range(2)) + np.asarray(trunk["Conv_0"]["bias"])
+    pooled = np.maximum(conv, 0).reshape(3, 5, 2, 5, 2, 32).mean(axis=(2, 4)).reshape(3, -1)
+    h = np.maximum(pooled @ dense + np.asarray(trunk["Dense_0"]["bias"]), 0)
+
+    def head(p, x):
+        p = p["params"]
+        for name in ("Dense_0", "Dense_1"):
+            x = np.tanh(x @ np.asarray(p[name]["kernel"], np.float64) + np.asarray(p[name]["bias"]))
+        return x @ np.asarray(p["Dense_2"]["kernel"], np.float64) + np.asarray(p["Dense_2"]["bias"])
+
+    v, _ = actor.values(params, None, jnp.asarray(obs), False)
+    np.testing.assert_allclose(v, head(params["value"], h)[:, 0], rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(actor.deterministic(params, None, jnp.asarray(obs)),
+                                  head(params["policy"]["actor"], h).argmax(-1))
+    # A batch of batches (time × envs) is read as one.
+    stacked = actor.values(params, None, jnp.asarray(obs).reshape(1, 3, 10, 10, 4), False)[0]
+    np.testing.assert_allclose(stacked[0], v, rtol=1e-6)
 
 
 # ---- the PPO references' Gaussian actor-critic ----------------------------------------------------

@@ -129,6 +129,26 @@ def test_clipping_changes_the_loss():
     assert abs((RATIO * ADVANTAGE).mean() - SURROGATE.mean()) > 0.1
 
 
+def test_value_clipping_takes_the_larger_error_of_the_clipped_critic():
+    """PureJaxRL's value clipping, against numpy: V_c = V_old + clip(V − V_old, ±c), the error the
+    larger of (G − V)² and (G − V_c)²; negative controls: without V_old's clip, or with a clip so
+    wide that nothing clips, it is the plain error."""
+    data, params = problem()
+    v = params["value"]["w"]
+    old = v + np.random.default_rng(5).normal(0.0, 0.5, B)  # the critic has moved by up to ~1
+    batch, jparams = to_jax({**data, "value": old}, params)
+    clip = 0.2
+    _, info = loss_fn(False)(jparams, None, batch, jax.random.key(0), value_clip=clip)
+    v_c = old + np.clip(v - old, -clip, clip)
+    want = 0.5 * np.mean(np.maximum((data["target"] - v) ** 2, (data["target"] - v_c) ** 2))
+    assert info["value_loss"] == pytest.approx(want, rel=1e-5)
+    plain = 0.5 * np.mean((data["target"] - v) ** 2)
+    assert abs(want - plain) > 0.05
+    _, wide = loss_fn(False)(jparams, None, batch, jax.random.key(0), value_clip=100.0)
+    _, unclipped = loss_fn(False)(jparams, None, batch, jax.random.key(0))
+    assert wide["value_loss"] == pytest.approx(plain, rel=1e-5) == unclipped["value_loss"]
+
+
 def sgd_steps(data, params, shaped, lr, steps, scale=1.0):
     infos = []
     for _ in range(steps):

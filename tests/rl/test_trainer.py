@@ -200,3 +200,21 @@ def test_six_arms_in_one_program_train_as_each_in_its_own(fast_config):
     assert np.ptp(node_phi[4]) == 0 and np.ptp(node_phi[2]) > 1e-4
     assert not np.allclose(kernel(2), kernel(4), atol=1e-6)
     assert not np.allclose(metrics["reward_mean"][0], metrics["reward_mean"][3])
+
+
+def test_ppo_and_dcn_train_on_a_minatar_game_inside_the_program():
+    """MinAtar's Breakout in the compiled program (no callback): PPO at the minatar preset's
+    settings, reduced, learns (its last-100 return rises from a random policy's ~0.4); φ_DCN's
+    graph reads the flattened grids (nodes visited, F non-zero); the plain run shapes nothing."""
+    pytest.importorskip("pgx")
+    small = dict(num_envs=16, total_steps=16 * 32 * 12, unroll_length=32, num_minibatches=4, eval_envs=8, eval_every=11)
+    runs = {}
+    for method in ("none", "dcn"):
+        cfg = preset("minatar_cpu", method=method, **small)
+        _, m = jax.jit(trainer.make_train(cfg))(jax.random.PRNGKey(0))
+        runs[method] = {k: np.asarray(v) for k, v in m.items()}
+    ppo_run, dcn = runs["none"], runs["dcn"]
+    assert ppo_run["recent_return"][-1] > 1.5 * ppo_run["recent_return"][1]
+    assert np.isfinite(ppo_run["eval_return"][-1]) and ppo_run["nonfinite"].sum() == 0
+    assert dcn["visited_node_fraction"][-1] > 0.2 and dcn["shaping_std"][-1] > 0
+    assert ppo_run["shaping_std"].max() == 0

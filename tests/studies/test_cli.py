@@ -78,7 +78,7 @@ def refusal(argv) -> str:
 
 
 def test_an_unknown_preset_is_one_line_naming_the_valid_ones():
-    assert refusal(["--preset", "gpu"]) == "error: unknown preset 'gpu'; valid presets: brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, reference, atari, atari_cpu, cpu, control"
+    assert refusal(["--preset", "gpu"]) == "error: unknown preset 'gpu'; valid presets: brax, brax_halfcheetah, brax_ant, brax_humanoid, paper, reference, atari, atari_cpu, minatar, minatar_cpu, cpu, control"
     assert "unknown preset 'seed'" in refusal(["--preset", "seed", "--help"])  # before tyro sees --help
 
 
