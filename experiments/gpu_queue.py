@@ -117,6 +117,40 @@ TABLE3_REFERENCE_ARMS = {
                    ("--methods", "none", "gcn", "dcn", "--undelayed-ppo", "--constant-phi", "dcn",
                     "--ppo-gae-lambdas", "1.0", "--share-programs")),
 }
+#: Issue 52, Table 2 in miniature: MinAtar's five games in the program (dcnjax.envs.minatar).
+MINATAR_GAMES = ("breakout", "space_invaders", "asterix", "seaquest", "freeway")
+#: Our PPO at the anchor's settings (pgx's examples/minatar-ppo; experiments/results/minatar_anchor/),
+#: undelayed and unshaped, on the anchor's seeds 0–4 (development seeds), one program a game.
+MINATAR_PPO = ("experiments/mujoco_delayed.py", "--preset", "minatar", "--methods", "none", "--seeds", "5",
+               "--seed-start", "0", "--checkpoint-every", "4", "--no-progress")
+#: The study: 10 evaluation seeds at the anchor's 20M steps. PPO, φ_GCN, φ_DCN and φ_DCN with a
+#: constant Φ share a program (in two blocks of 5 seeds, 20 runs: a batch of 4096 envs × 128 steps
+#: is up to 1 GB a run), φ_DCN with a shuffled Φ has its own (experiments/merge_results.py joins them).
+MINATAR_STUDY = ("experiments/mujoco_delayed.py", "--preset", "minatar", "--seeds", "5", "--checkpoint-every", "4",
+                 "--no-progress")
+MINATAR_ARMS = {  # folder suffix -> (the arms, their flags)
+    "_100": ("PPO, φ_GCN, φ_DCN and φ_DCN with a constant Φ in one program, seeds 100–104",
+             ("--methods", "none", "gcn", "dcn", "--constant-phi", "dcn", "--share-programs", "--seed-start", "100")),
+    "_105": ("the same, seeds 105–109",
+             ("--methods", "none", "gcn", "dcn", "--constant-phi", "dcn", "--share-programs", "--seed-start", "105")),
+    "_shuffled_100": ("φ_DCN with Φ shuffled across nodes, seeds 100–104",
+                      ("--methods", "dcn", "--shaping.potential-control", "shuffled", "--seed-start", "100")),
+    "_shuffled_105": ("the same, seeds 105–109",
+                      ("--methods", "dcn", "--shaping.potential-control", "shuffled", "--seed-start", "105")),
+}
+
+
+def minatar_steps() -> list[Step]:
+    """Our PPO against the anchor on its three quoted games, then the study, game by game."""
+    steps = [Step(f"minatar_ppo_{game}", f"our PPO at pgx's MinAtar PPO settings, {game}, seeds 0–4 (20M steps)",
+                  "study", (*MINATAR_PPO, "--envs", f"minatar-{game}", "--out", "{out}"),
+                  f"experiments/results/minatar_ppo/{game}") for game in MINATAR_GAMES[:3]]
+    return steps + [Step(f"minatar_{game}{suffix}", f"Table 2 in miniature, {game}: {arms} (20M steps)", "study",
+                         (*MINATAR_STUDY, "--envs", f"minatar-{game}", *flags, "--out", "{out}"),
+                         f"experiments/results/minatar/{game}{suffix}")
+                    for game in MINATAR_GAMES for suffix, (arms, flags) in MINATAR_ARMS.items()]
+
+
 PARITY_ENVS = {"halfcheetah": "brax_halfcheetah", "ant": "brax_ant"}
 PILOT_GAMES = ("ms_pacman", "gopher", "demon_attack", "amidar", "fishing_derby")
 
@@ -151,7 +185,10 @@ STEPS: tuple[Step, ...] = (
          ("benchmarks/train_throughput.py", "--preset", "paper", "--env", "hopper", "--seeds", "10", "--shared",
           "--iterations", "5", "--repeats", "2"),
          str(RESULTS_MD), 420),  # 10 iterations × 3 repeats did not finish in 500 s on an H200; this took 360 s (2026-12-21)
-    *table3_steps(),
+    *table3_steps()[:1],  # table3_hopper (done 2026-12-25)
+    # Issue 52 next: MinAtar's questions are open, MJX's Table 3 is answered on the v5 tasks.
+    *minatar_steps(),
+    *table3_steps()[1:],
     *parity_steps(),
     Step("throughput_atari_ms_pacman", "the Atari loop on the GPU, in the program and around it (ms_pacman, 3 seeds)",
          "benchmark", ("benchmarks/atari_throughput.py", "--preset", "atari", "--game", "ms_pacman", "--seeds", "3"),

@@ -72,7 +72,7 @@ class MinAtarState:
     ``reward``, ``done``, ``info``) beside pgx's state of the game."""
 
     game: Any  # pgx's State of the game
-    obs: jax.Array  # float32 (10, 10, channels): the game's boolean channels
+    obs: jax.Array  # uint8 (10, 10, channels): the game's boolean channels
     reward: jax.Array  # float32: what the run is paid this step (delayed by ``delay``)
     done: jax.Array  # float32: the episode ended this step (a termination, or a truncation)
     info: dict  # key, steps, truncation, true_reward, delay_reward, delay_steps (+ next_obs: training_env)
@@ -122,7 +122,9 @@ class MinAtarEnv:
 
 
 def _observation(game) -> jax.Array:
-    return game.observation.astype(jnp.float32)
+    """The game's boolean channels as uint8 (a byte a cell: a batch of 4096 envs × 128 steps of
+    Seaquest's 10 channels is 0.5 GB, four times that as float32); networks cast them."""
+    return game.observation.astype(jnp.uint8)
 
 
 def make_env(name: str, *, delay: int = 1, episode_length: int | None = None,

@@ -26,7 +26,7 @@ from typing import Annotated
 import numpy as np
 from tqdm import tqdm
 
-from dcnjax.envs import atari, native_mujoco
+from dcnjax.envs import atari, minatar, native_mujoco
 from dcnjax.envs.mujoco import ENVIRONMENTS
 from dcnjax.rl import arms, health
 from dcnjax.rl.config import PRESETS, Method, TrainConfig, from_json, lift_shaped_update, replace
@@ -328,9 +328,10 @@ def check_flags(args: StudyArgs) -> dict[RunKey, TrainConfig]:
     if args.compile_workers is not None and args.compile_workers < 1:
         raise fail("--compile-workers must be >= 1")
     for env in args.envs:
-        if env not in ENVIRONMENTS and not native_mujoco.is_native(env):
+        if env not in ENVIRONMENTS and not native_mujoco.is_native(env) and not minatar.is_game(env):
             raise fail(f"unknown environment {env!r} for this study; valid names: {', '.join(sorted(ENVIRONMENTS))}, "
-                       f"or Gymnasium's {', '.join(native_mujoco.NATIVE_ENVS)} (EnvPool)"
+                       f"Gymnasium's {', '.join(native_mujoco.NATIVE_ENVS)} (EnvPool), or MinAtar's "
+                       f"{', '.join(minatar.PREFIX + g for g in minatar.GAMES)}"
                        + ("; Atari games run in experiments/atari.py" if atari.is_game(env) else ""))
         if native_mujoco.is_native(env):
             try:

@@ -66,6 +66,18 @@ def test_runs_and_their_programs():
         study.check_flags(cli.parse(study.StudyArgs, ["--undelayed-ppo", "--delay", "1"]))
 
 
+def test_minatars_games_are_envs_of_this_study():
+    """The MinAtar study of the GPU queue (issue 52): its games' runs and their one shared program."""
+    argv = ["--preset", "minatar", "--envs", "minatar-breakout", "--methods", "none", "gcn", "dcn", "--constant-phi", "dcn",
+            "--share-programs"]
+    args = cli.parse(study.StudyArgs, argv)
+    configs = study.check_flags(args)
+    assert [k[1] for k in configs] == ["none", "gcn", "dcn", "dcn"] and len(study.programs_of(args, configs)) == 1
+    assert configs[("minatar-breakout", "dcn", 1, "")].shaping.graph_features == "flattened"
+    with pytest.raises(SystemExit, match="or MinAtar's minatar-asterix"):
+        study.check_flags(cli.parse(study.StudyArgs, ["--envs", "minatar-pong"]))
+
+
 def test_controls_and_variants_trained_beside_the_methods():
     """--constant-phi and --ppo-gae-lambdas: the runs they add after an env's methods, their
     configs, names and labels, and (with --share-programs) the one program they share."""
