@@ -57,7 +57,7 @@ def environment_info() -> dict:
         "matmul_precision": str(jax.config.jax_default_matmul_precision or "default"),
         "commit": source_revision(),
         "versions": {p: version(p) for p in (
-            "dcnjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "ale-py", "gymnasium", "envpool")},
+            "dcnjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "ale-py", "gymnasium", "envpool", "pgx")},
     }
 
 
