@@ -17,7 +17,7 @@ the direction.
 imports nothing more; the environments, the trainer, the wrappers' Gymnasium and the studies
 need the extras of ``pyproject.toml`` (``dcnjax[mjx]``, ``[mujoco]``, ``[atari]``,
 ``[gymnasium]``, ``[sb3]``, ``[studies]``, ``[all]``), and say so in one line when used without
-(:mod:`dcnjax._extras`).
+(:mod:`dcnjax.extras`).
 """
 
 import importlib as _importlib

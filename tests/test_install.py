@@ -142,27 +142,27 @@ assert env.shaper.fits == 2, env.shaper.fits
 
 
 def test_the_message_is_one_line_naming_the_extra():
-    from dcnjax import _extras
+    from dcnjax import extras
 
-    assert _extras.message("mjx", "dcnjax.envs.mujoco (the MJX envs)", "brax") == (
+    assert extras.message("mjx", "dcnjax.envs.mujoco (the MJX envs)", "brax") == (
         "dcnjax.envs.mujoco (the MJX envs) needs dcnjax[mjx] (brax is not installed): pip install 'dcnjax[mjx]'")
     with pytest.raises(ImportError, match=r"needs dcnjax\[sb3\] \(no_such_package_xyz is not installed\)"):
-        _extras.require("sb3", "a part", "json", "no_such_package_xyz")
-    _extras.require("sb3", "a part", "json", "os.path")  # all there: nothing raised
+        extras.require("sb3", "a part", "json", "no_such_package_xyz")
+    extras.require("sb3", "a part", "json", "os.path")  # all there: nothing raised
     with pytest.raises(ValueError, match="unknown extra"):
-        _extras.message("nope", "a part", "x")
+        extras.message("nope", "a part", "x")
 
 
 def test_every_extra_named_is_one_of_pyproject():
     import tomllib
 
-    from dcnjax import _extras
+    from dcnjax import extras
 
-    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
-    assert set(_extras.EXTRAS) <= set(extras)
-    assert {"all", "test"} <= set(extras) and "dcnjax[all]" in extras["test"]
-    named = {e for spec in extras["all"] for e in spec.partition("[")[2].rstrip("]").split(",")}
-    assert named == set(extras) - {"all", "test"}
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert set(extras.EXTRAS) <= set(declared)
+    assert {"all", "test"} <= set(declared) and "dcnjax[all]" in declared["test"]
+    named = {e for spec in declared["all"] for e in spec.partition("[")[2].rstrip("]").split(",")}
+    assert named == set(declared) - {"all", "test"}
 
 
 # ---- the README's example (issue 51: it runs as written, and loads none of the extras) --------------

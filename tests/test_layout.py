@@ -30,7 +30,7 @@ PACKAGE = ROOT / "dcnjax"
 LEVELS = {"method": 0, "envs": 1, "rl": 2, "studies": 3, "gymnasium": 4}
 #: The method's modules, at the top of the package (with its ``__init__``, the public API).
 METHOD = {"graph", "episode_graph", "pagerank", "operators", "model", "losses", "shaping", "validation",
-          "running_statistics", "_extras", "shaper", "diagnostics", "returns"}
+          "running_statistics", "extras", "shaper", "diagnostics", "returns"}
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -143,7 +143,7 @@ def test_the_graph_sees_the_imports_the_package_has():
     """A sample of known edges, so that an empty graph cannot pass the two checks above."""
     graph = import_graph()
     assert "dcnjax.graph" in graph["dcnjax"] and not any(m.startswith("dcnjax.envs") for m in graph["dcnjax"])
-    assert {"dcnjax._extras", "dcnjax.envs.brax_compat"} <= graph["dcnjax.rl"]
+    assert {"dcnjax.extras", "dcnjax.envs.brax_compat"} <= graph["dcnjax.rl"]
     assert {"dcnjax.rl.rollout", "dcnjax.rl.host_rollout", "dcnjax.envs.factory", "dcnjax.envs", "dcnjax.shaper"} <= graph["dcnjax.rl.trainer"]
     assert "dcnjax.shaper" in graph["dcnjax.gymnasium.wrappers"]
     assert "dcnjax.rl.trainer" in graph["dcnjax.rl.host_loop"]

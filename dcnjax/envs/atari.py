@@ -38,7 +38,7 @@ from __future__ import annotations
 import dataclasses
 import numpy as np
 
-from dcnjax import _extras, validation
+from dcnjax import extras, validation
 from dcnjax.envs.host import HostEnvPool, HostStep, HostVectorEnv, NewestFrames
 
 #: Emulator frames per agent step (ale-py's frame skip).
@@ -54,7 +54,7 @@ TABLE2_GAMES: tuple[str, ...] = (
 
 def missing_ale_py() -> str:
     """The one line that says ale-py is not installed, naming ``dcnjax[atari]`` ("" where it is)."""
-    return _extras.missing("atari", "dcnjax.envs.atari (the Atari games)", "ale_py")
+    return extras.missing("atari", "dcnjax.envs.atari (the Atari games)", "ale_py")
 
 
 def require_ale_py() -> None:

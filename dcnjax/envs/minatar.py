@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from dcnjax import _extras, validation
+from dcnjax import extras, validation
 from dcnjax.envs import delay as delay_lib
 
 #: MinAtar's five games, by their names in MinAtar (pgx's env id is ``minatar-<game>``).
@@ -90,7 +90,7 @@ class MinAtarEnv:
         if episode_length is not None:
             validation.check_positive_int("episode_length", episode_length)
         validation.check_unit_interval("sticky_action_prob", sticky_action_prob)
-        _extras.require("minatar", "dcnjax.envs.minatar (MinAtar's games)", "pgx")
+        extras.require("minatar", "dcnjax.envs.minatar (MinAtar's games)", "pgx")
         import importlib
         self.game, self.delay, self.episode_length = game, delay, episode_length
         self.sticky_action_prob = sticky_action_prob

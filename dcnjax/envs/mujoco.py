@@ -22,10 +22,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from dcnjax import _extras, validation
+from dcnjax import extras, validation
 from dcnjax.envs import brax_compat, delay as delay_lib
 
-_extras.require("mjx", "dcnjax.envs.mujoco (the MJX envs)", "brax", "mujoco", "mujoco.mjx")
+extras.require("mjx", "dcnjax.envs.mujoco (the MJX envs)", "brax", "mujoco", "mujoco.mjx")
 brax_compat.quiet_imports()  # before Brax imports MJX: without MJX's messages about its optional Warp backend
 
 from brax import envs as brax_envs  # noqa: E402

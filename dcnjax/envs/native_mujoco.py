@@ -44,7 +44,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dcnjax import _extras, validation
+from dcnjax import extras, validation
 from dcnjax.envs.host import HostEnvPool, HostStep, HostVectorEnv, WholeSteps
 
 #: Gymnasium's MuJoCo v5 tasks this module steps (EnvPool's ids, Gymnasium's names).
@@ -66,7 +66,7 @@ def envpool_module():
     ``dcnjax[mujoco]``, or use the MJX envs."""
     hint = (f"EnvPool has wheels for Linux, macOS on arm64 and Windows; or use the MJX envs, which run "
             f"everywhere: {', '.join(BRAX_PORTS.values())}")
-    _extras.require("mujoco", "dcnjax.envs.native_mujoco (Gymnasium's MuJoCo v5 tasks on EnvPool)", "envpool",
+    extras.require("mujoco", "dcnjax.envs.native_mujoco (Gymnasium's MuJoCo v5 tasks on EnvPool)", "envpool",
                     hint=hint)
     try:
         import envpool

@@ -11,9 +11,9 @@ A MuJoCo study's final policies played on Gymnasium's MuJoCo v5 environments are
 (:mod:`dcnjax.studies.gymnasium_mujoco`, ``experiments/evaluate_gymnasium.py``).
 """
 
-from dcnjax import _extras
+from dcnjax import extras
 
-_extras.require("gymnasium", "dcnjax.gymnasium (the Gymnasium wrappers)", "gymnasium")
+extras.require("gymnasium", "dcnjax.gymnasium (the Gymnasium wrappers)", "gymnasium")
 
 from dcnjax.gymnasium.wrappers import (  # noqa: E402
     DCNShaping,

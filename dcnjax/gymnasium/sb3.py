@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from dcnjax import _extras
+from dcnjax import extras
 
-_extras.require("sb3", "dcnjax.gymnasium.sb3 (the Stable-Baselines3 wrapper)", "stable_baselines3")
+extras.require("sb3", "dcnjax.gymnasium.sb3 (the Stable-Baselines3 wrapper)", "stable_baselines3")
 
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper  # noqa: E402
 

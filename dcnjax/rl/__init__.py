@@ -18,8 +18,8 @@ of :mod:`dcnjax.studies` or :mod:`dcnjax.gymnasium`. The trainer is built on Bra
 and steps the MJX envs: it needs ``dcnjax[mjx]``.
 """
 
-from dcnjax import _extras
+from dcnjax import extras
 from dcnjax.envs import brax_compat
 
-_extras.require("mjx", "dcnjax.rl (the trainer)", "brax", "mujoco", "mujoco.mjx")
+extras.require("mjx", "dcnjax.rl (the trainer)", "brax", "mujoco", "mujoco.mjx")
 brax_compat.quiet_imports()  # before any of its modules imports Brax, which imports MJX

@@ -18,6 +18,6 @@ Builds on :mod:`dcnjax.rl`, :mod:`dcnjax.envs` and the method; imports nothing o
 :mod:`dcnjax.gymnasium`. Needs ``dcnjax[studies]``.
 """
 
-from dcnjax import _extras
+from dcnjax import extras
 
-_extras.require("studies", "dcnjax.studies (the studies)", "tyro", "orbax.checkpoint", "matplotlib", "tqdm", "scipy")
+extras.require("studies", "dcnjax.studies (the studies)", "tyro", "orbax.checkpoint", "matplotlib", "tqdm", "scipy")
