@@ -391,7 +391,8 @@ def final_return_note(cfg: TrainConfig) -> str:
     if not cfg.eval_envs:
         return "No evaluation (--eval-envs 0): only the training episodes' return is known."
     return (f"Final return: the last evaluation, after the last update: {cfg.eval_envs} fresh environments play one "
-            f"episode (up to {cfg.episode_length} steps) with the deterministic policy, undelayed reward.")
+            f"episode (up to {cfg.episode_length} steps) with the {'sampled' if cfg.eval_policy == 'sampled' else 'deterministic'} "
+            "policy, undelayed reward.")
 
 
 def study_programs(args: StudyArgs, todo: dict[RunKey, TrainConfig], seeds: list[int], out: Path):
