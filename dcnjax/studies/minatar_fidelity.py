@@ -27,11 +27,6 @@ from typing import Any, Iterator
 
 import numpy as np
 
-#: Each game's minimal action set, in MinAtar's names (``Env.minimal_action_set``'s order).
-ACTIONS: dict[str, tuple[str, ...]] = {
-    "asterix": ("n", "l", "u", "r", "d"), "breakout": ("n", "l", "r"), "freeway": ("n", "u", "d"),
-    "seaquest": ("n", "l", "u", "r", "d", "f"), "space_invaders": ("n", "l", "r", "f"),
-}
 #: The negative controls: name -> (game or None for every game, MinAtar module constant, value).
 #: ``sticky_off`` plays with sticky actions off; the others change one rule of one game.
 CONTROLS: dict[str, tuple[str | None, str | None, Any]] = {
