@@ -13,9 +13,12 @@ PPO as pgx's ``examples/minatar-ppo/train.py`` runs it):
 2. φ_DCN against PPO, one seed each;
 3. ``--seeds`` PPO seeds vmapped in one program against one at a time (aggregate env steps/s; the
    sequential time is the one-seed run's times ``--seeds``);
-4. with ``--evaluation``, PPO evaluated after every update (the config's ``--eval-envs`` episodes,
+4. with ``--compare-conv``, 1 and 3 again with the trunk's other convolution
+   (:data:`dcnjax.rl.policy.CONV_IMPLEMENTATIONS`; the default is :func:`~dcnjax.rl.policy.default_conv`'s,
+   the matmuls on a CPU and XLA's convolution on a GPU);
+5. with ``--evaluation``, PPO evaluated after every update (the config's ``--eval-envs`` episodes,
    sampled actions): the anchor's own schedule;
-5. with ``--anchor-python`` and ``--anchor-script``, the anchor's ``train.py`` run as a subprocess
+6. with ``--anchor-python`` and ``--anchor-script``, the anchor's ``train.py`` run as a subprocess
    at the same geometry (``env_name num_envs num_steps minibatch_size num_eval_envs seed``, its
    other settings at its defaults, which the ``minatar`` presets copy) for ``--anchor-updates``
    updates. train.py evaluates after every update and prints one ``{'sec', '<env>/eval_R',
@@ -25,7 +28,7 @@ PPO as pgx's ``examples/minatar-ppo/train.py`` runs it):
    (updates and their evaluations; the start-up before the first line, imports, compilation,
    a warm-up update and the initial evaluation, is reported apart).
 
-Our programs (1–4) are each lowered and compiled first (``jax.jit(...).lower(...).compile()``,
+Our programs (1–5) are each lowered and compiled first (``jax.jit(...).lower(...).compile()``,
 in parallel threads: compile times overlap, and are reported apart), called once untimed, then
 timed in ``--repeats`` rounds of one call each, alternating between the programs so that a
 shared machine's changing load falls on all of them alike; a call runs ``--iterations``
@@ -53,7 +56,7 @@ import numpy as np
 from recording import record_benchmark
 
 from dcnjax.envs import minatar
-from dcnjax.rl import config as config_lib, trainer
+from dcnjax.rl import config as config_lib, policy, trainer
 from dcnjax.studies import cli, compilation, provenance
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -77,6 +80,8 @@ class Args:
     """PPO seeds vmapped in one program, against the one-seed run times this many."""
     repeats: int = 3
     """Rounds of timed calls (one call of each of our programs a round) after the first; steps/s from their medians."""
+    compare_conv: bool = True
+    """Also time PPO, one seed and --seeds vmapped, with the trunk's other convolution (XLA's or the matmuls)."""
     evaluation: bool = True
     """Also time PPO evaluated after every update (--eval-envs episodes, sampled): the anchor's schedule."""
     anchor_python: str = ""
@@ -115,14 +120,23 @@ def base_config(args: Args) -> config_lib.TrainConfig:
     return config_lib.replace(base, total_steps=args.iterations * base.batch_size)
 
 
-def planned_runs(args: Args, base: config_lib.TrainConfig) -> dict[str, tuple[config_lib.TrainConfig, int]]:
-    """Our runs by row name: (config, seeds vmapped)."""
-    runs = {"PPO": (base.with_method("none"), 1), "φ_DCN": (base.with_method("dcn"), 1),
-            vmapped_name(args): (base.with_method("none"), args.seeds)}
+def planned_runs(args: Args, base: config_lib.TrainConfig) -> dict[str, tuple[config_lib.TrainConfig, int, str]]:
+    """Our runs by row name: (config, seeds vmapped, the trunk's convolution)."""
+    conv, other = default_and_other_conv()
+    ppo = base.with_method("none")
+    runs = {"PPO": (ppo, 1, conv), "φ_DCN": (base.with_method("dcn"), 1, conv), vmapped_name(args): (ppo, args.seeds, conv)}
+    if args.compare_conv:
+        runs[f"PPO, {other} convolution"] = (ppo, 1, other)
+        runs[f"{vmapped_name(args)}, {other} convolution"] = (ppo, args.seeds, other)
     if args.evaluation:
-        runs[evaluated_name(args)] = (config_lib.replace(base.with_method("none"), eval_envs=args.config.eval_envs,
-                                                         eval_every=1), 1)
+        runs[evaluated_name(args)] = (config_lib.replace(ppo, eval_envs=args.config.eval_envs, eval_every=1), 1, conv)
     return runs
+
+
+def default_and_other_conv() -> tuple[str, str]:
+    """The trunk's convolution on this backend (:func:`~dcnjax.rl.policy.default_conv`) and the other."""
+    conv = policy.default_conv()
+    return conv, next(c for c in policy.CONV_IMPLEMENTATIONS if c != conv)
 
 
 def vmapped_name(args: Args) -> str:
@@ -137,9 +151,11 @@ def program_keys(seeds: int) -> jax.Array:
     return trainer.seed_keys(range(seeds)) if seeds > 1 else jax.random.PRNGKey(0)
 
 
-def lower(cfg: config_lib.TrainConfig, seeds: int) -> jax.stages.Lowered:
-    """``cfg``'s whole run, jitted for one seed or vmapped over ``seeds`` seeds' keys."""
-    train = trainer.make_train(cfg)
+def lower(cfg: config_lib.TrainConfig, seeds: int, conv: str) -> jax.stages.Lowered:
+    """``cfg``'s whole run, jitted for one seed or vmapped over ``seeds`` seeds' keys, its trunk
+    convolving with ``conv``."""
+    env = minatar.make_env(cfg.env)
+    train = trainer.make_train(cfg, actor_critic=policy.minatar_actor_critic(env.observation_shape, env.num_actions, conv))
     return jax.jit(jax.vmap(train) if seeds > 1 else train).lower(program_keys(seeds))
 
 
@@ -148,7 +164,7 @@ def measure(runs: dict[str, tuple[config_lib.TrainConfig, int]], programs: dict[
     """Time every program of ``runs`` (name: config, seeds): one untimed call each, then
     ``repeats`` rounds of one timed call each, alternating between the programs (a shared
     machine's load then falls on all alike); figures from each program's median."""
-    keys = {name: program_keys(seeds) for name, (_, seeds) in runs.items()}
+    keys = {name: program_keys(seeds) for name, (_, seeds, _) in runs.items()}
 
     def call(name: str) -> float:
         t0 = time.perf_counter()
@@ -162,7 +178,7 @@ def measure(runs: dict[str, tuple[config_lib.TrainConfig, int]], programs: dict[
             times[name].append(call(name))
         log(f"round {round_ + 1} of {repeats}: " + ", ".join(f"{n} {t[-1]:.1f} s" for n, t in times.items()), flush=True)
     rows = {}
-    for name, (cfg, seeds) in runs.items():
+    for name, (cfg, seeds, _) in runs.items():
         run_s = float(np.median(times[name]))
         rows[name] = {"compile_s": programs[name].lower_s + programs[name].compile_s, "first_s": first[name],
                       "run_s": run_s, "spread": (max(times[name]) - min(times[name])) / run_s,
@@ -290,6 +306,11 @@ def main(args: Args) -> dict:
     lines += ["", f"φ_DCN / PPO env steps/s: **{rows['φ_DCN']['steps_per_s'] / ppo['steps_per_s']:.2f}**; "
                   f"{args.seeds} vmapped PPO seeds over {args.seeds} one at a time (aggregate env steps/s): "
                   f"**{vmapped['steps_per_s'] / ppo['steps_per_s']:.2f}×**"]
+    conv, other = default_and_other_conv()
+    if args.compare_conv:
+        lines[-1] += (f"; the {conv} convolution (this backend's default) over the {other}, one seed: **"
+                      f"{ppo['steps_per_s'] / rows[f'PPO, {other} convolution']['steps_per_s']:.2f}×**, {args.seeds} "
+                      f"vmapped seeds: **{vmapped['steps_per_s'] / rows[f'{vmapped_name(args)}, {other} convolution']['steps_per_s']:.2f}×**")
     if anchor is not None:
         lines += ["", "| anchor's train.py | start-up to its first line s | updates | first → last line s | env steps/s "
                       "(first → last) | env steps/s (median update) | spread of the updates (max − min) / median "
@@ -305,7 +326,8 @@ def main(args: Args) -> dict:
         lines.append(ratio)
     cfg = runs["PPO"][0]
     details = (f"{args.env}, preset {args.preset} ({cfg.num_envs} envs × {cfg.unroll_length} steps, {cfg.update_epochs} "
-               f"epochs of {cfg.num_minibatches} minibatches of {cfg.batch_size // cfg.num_minibatches}); our programs: "
+               f"epochs of {cfg.num_minibatches} minibatches of {cfg.batch_size // cfg.num_minibatches}); the trunk's "
+               f"convolution {conv} unless a row names it; our programs: "
                f"{args.iterations} updates a call (a fresh run from the seed's key), one untimed call of each, then "
                f"{args.repeats} rounds of one timed call of each, alternating between them, steps/s from their medians; compiled in parallel threads before any runs "
                f"(compile times overlap)")

@@ -343,7 +343,8 @@ class _Conv(nn.Module):
         return y.reshape(lead + y.shape[1:]) + bias
 
 
-#: How :class:`NatureTrunk` convolves: XLA's convolution, or :func:`strided_conv`'s matmuls.
+#: How :class:`NatureTrunk` and :class:`MinAtarTrunk` convolve: XLA's convolution, or
+#: :func:`strided_conv`'s matmuls.
 CONV_IMPLEMENTATIONS: tuple[str, ...] = ("xla", "matmul")
 
 
@@ -387,10 +388,7 @@ def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int, conv: str |
     lives in ``params["policy"]``; the value loss trains it too, through the critic reading it.
     ``normalizer`` is ignored (pixels are scaled by 1/255). ``frame_shape``: one observation's,
     e.g. ``(4, 84, 84)``. ``conv``: the trunk's convolution (default :func:`default_conv`)."""
-    conv = conv or default_conv()
-    if conv not in CONV_IMPLEMENTATIONS:
-        raise ValueError(f"conv must be one of {', '.join(CONV_IMPLEMENTATIONS)}, got {conv!r}")
-    return trunk_actor_critic(NatureTrunk(conv), _Head(num_actions, 0.01), _Head(1, 1.0),
+    return trunk_actor_critic(NatureTrunk(_checked_conv(conv)), _Head(num_actions, 0.01), _Head(1, 1.0),
                               jnp.zeros((1, *frame_shape), jnp.uint8), num_actions)
 
 
@@ -398,13 +396,20 @@ class MinAtarTrunk(nn.Module):
     """The convolutional trunk of pgx's MinAtar PPO (``examples/minatar-ppo``, PureJaxRL's): 32
     2×2 convolutions (same padding) and a ReLU, a 2×2 average pool, dense 64 and a ReLU; Haiku's
     default initialisation (the convolution's a truncated normal of variance 1/fan-in, the dense
-    layer's a truncated normal of std 1/√fan-in; zero biases). Input ``(..., 10, 10, channels)``."""
+    layer's a truncated normal of std 1/√fan-in; zero biases). Input ``(..., 10, 10, channels)``.
+    ``conv``: :data:`CONV_IMPLEMENTATIONS` (the parameters, and so the initialisation, are the
+    same either way)."""
+
+    conv: str = "xla"
 
     @nn.compact
     def __call__(self, obs):
         lead, x = obs.shape[:-3], jnp.asarray(obs, jnp.float32).reshape((-1,) + obs.shape[-3:])
-        x = nn.Conv(32, (2, 2), padding="SAME", kernel_init=nn.initializers.variance_scaling(
-            1.0, "fan_in", "truncated_normal"))(x)
+        init = nn.initializers.variance_scaling(1.0, "fan_in", "truncated_normal")
+        if self.conv == "matmul":  # same padding of a 2×2 kernel: one row and column after, as XLA's
+            x = _Conv(32, 2, 1, init, "matmul", name="Conv_0")(jnp.pad(x, ((0, 0), (0, 1), (0, 1), (0, 0))))
+        else:
+            x = nn.Conv(32, (2, 2), padding="SAME", kernel_init=init, name="Conv_0")(x)
         x = nn.avg_pool(nn.relu(x), (2, 2), strides=(2, 2), padding="VALID")
         x = x.reshape(x.shape[0], -1)
         return nn.relu(_haiku_dense(64, x.shape[-1])(x)).reshape(lead + (64,))
@@ -429,12 +434,22 @@ class _MinAtarHead(nn.Module):
         return _haiku_dense(self.outputs, 64)(x)
 
 
-def minatar_actor_critic(obs_shape: tuple[int, ...], num_actions: int) -> ActorCritic:
+def minatar_actor_critic(obs_shape: tuple[int, ...], num_actions: int, conv: str | None = None) -> ActorCritic:
     """pgx's MinAtar PPO network (the anchor of ``--preset minatar``): a :class:`MinAtarTrunk`
     shared by the policy's head (``num_actions`` logits) and the critics'. ``obs_shape``: one
-    observation's, ``(10, 10, channels)``."""
-    return trunk_actor_critic(MinAtarTrunk(), _MinAtarHead(num_actions), _MinAtarHead(1),
+    observation's, ``(10, 10, channels)``. ``conv``: the trunk's convolution (default
+    :func:`default_conv`: on a CPU the matmuls, 4.9× the env steps/s of XLA's convolution for one
+    seed and 13× for 4 vmapped seeds, benchmarks/RESULTS.md)."""
+    return trunk_actor_critic(MinAtarTrunk(_checked_conv(conv)), _MinAtarHead(num_actions), _MinAtarHead(1),
                               jnp.zeros((1, *obs_shape), jnp.float32), num_actions)
+
+
+def _checked_conv(conv: str | None) -> str:
+    """``conv``, or :func:`default_conv` for None; ``ValueError`` if it names no implementation."""
+    conv = conv or default_conv()
+    if conv not in CONV_IMPLEMENTATIONS:
+        raise ValueError(f"conv must be one of {', '.join(CONV_IMPLEMENTATIONS)}, got {conv!r}")
+    return conv
 
 
 def trunk_actor_critic(trunk: nn.Module, actor: nn.Module, critic: nn.Module, sample: jax.Array,

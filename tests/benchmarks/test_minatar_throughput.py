@@ -38,8 +38,13 @@ def test_the_base_config_is_the_presets_with_the_benchmarks_budget_and_no_evalua
     assert base.num_iterations == 2 and base.eval_envs == 0 and base.env == "minatar-breakout"
     assert replace(base, total_steps=cpu.total_steps, eval_envs=cpu.eval_envs) == cpu  # nothing else
     runs = bench.planned_runs(bench.Args(seeds=3), base)
-    assert list(runs) == ["PPO", "φ_DCN", "PPO, 3 seeds vmapped", "PPO, evaluated after every update (32 episodes, sampled)"]
+    assert list(runs) == ["PPO", "φ_DCN", "PPO, 3 seeds vmapped", "PPO, xla convolution", "PPO, 3 seeds vmapped, xla convolution",
+                          "PPO, evaluated after every update (32 episodes, sampled)"]  # on a CPU, the matmuls by default
     assert runs["φ_DCN"][0].method == "dcn" and runs["PPO"][0].method == "none" and runs["PPO, 3 seeds vmapped"][1] == 3
+    assert [conv for _, _, conv in runs.values()] == ["matmul", "matmul", "matmul", "xla", "xla", "matmul"]
+    assert runs["PPO, 3 seeds vmapped, xla convolution"][:2] == runs["PPO, 3 seeds vmapped"][:2]
+    assert list(bench.planned_runs(bench.Args(seeds=3, compare_conv=False, evaluation=False), base)) == [
+        "PPO", "φ_DCN", "PPO, 3 seeds vmapped"]
     evaluated = runs["PPO, evaluated after every update (32 episodes, sampled)"][0]
     assert (evaluated.eval_envs, evaluated.eval_every, evaluated.eval_policy) == (32, 1, "sampled")
     for bad in (bench.Args(env="breakout"), bench.Args(seeds=0), bench.Args(repeats=0), bench.Args(anchor_script="x.py"),
@@ -75,7 +80,8 @@ def test_a_tiny_run_writes_its_section_with_positive_figures(bench, tmp_path, mo
     results = bench.main(args)
     text = (tmp_path / "RESULTS.md").read_text()
     assert text.count("## minatar_throughput.py — ") == 1 and "`train.py` (sha256 " in text
-    for row in ("PPO", "φ_DCN", "PPO, 2 seeds vmapped"):
+    assert "the matmul convolution (this backend's default) over the xla, one seed: **" in text
+    for row in ("PPO", "φ_DCN", "PPO, 2 seeds vmapped", "PPO, xla convolution", "PPO, 2 seeds vmapped, xla convolution"):
         rate = re.search(rf"^\| {re.escape(row)} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+% \| ([\d,]+) \|", text, re.M)
         assert rate and int(rate.group(1).replace(",", "")) > 0, row
     for label in ("φ_DCN / PPO env steps/s", "2 vmapped PPO seeds over 2 one at a time",

@@ -245,6 +245,29 @@ def test_cnn_actor_critic_matches_a_numpy_forward_pass_and_shares_its_trunk(conv
     assert size(grads["policy"]["trunk"]) > 0 and size(grads["policy"]["actor"]) == 0
 
 
+def test_the_minatar_trunks_two_convolutions_are_one_function_with_one_initialisation():
+    """The matmuls (a CPU's default) and XLA's same-padded convolution: the same parameters from
+    one key, the same features and gradients; an unknown implementation is refused."""
+    obs = jnp.asarray((np.random.default_rng(5).random((6, 10, 10, 7)) < 0.3).astype(np.float32))
+    actors = {conv: minatar_actor_critic((10, 10, 7), 4, conv=conv) for conv in CONV_IMPLEMENTATIONS}
+    params = {conv: a.init(*jax.random.split(jax.random.key(1), 3)) for conv, a in actors.items()}
+    for a, b in zip(jax.tree.leaves(params["xla"]), jax.tree.leaves(params["matmul"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    p = params["xla"]
+    loss = lambda conv: lambda p: jnp.sum(jnp.sin(actors[conv].values(p, None, obs, True)[0]))
+    np.testing.assert_allclose(actors["matmul"].values(p, None, obs, True)[0], actors["xla"].values(p, None, obs, True)[0],
+                               rtol=1e-5, atol=1e-5)
+    for a, b in zip(jax.tree.leaves(jax.grad(loss("matmul"))(p)), jax.tree.leaves(jax.grad(loss("xla"))(p)), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    # a negative control: the matmuls with the padding before, not after, are another function
+    shifted = lambda x: jnp.pad(x, ((0, 0), (1, 0), (1, 0), (0, 0)))
+    kernel = p["policy"]["trunk"]["params"]["Conv_0"]["kernel"]
+    xla = jax.lax.conv_general_dilated(obs, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    assert not np.allclose(strided_conv(shifted(obs), kernel, 1), xla, atol=1e-3)
+    with pytest.raises(ValueError, match="conv must be one of"):
+        minatar_actor_critic((10, 10, 7), 4, conv="fft")
+
+
 def test_minatar_actor_critic_is_pgxs_network_with_haikus_initialisation():
     """pgx's MinAtar PPO network against a numpy forward pass (2×2 same-padded convolution, ReLU,
     2×2 average pool, dense 64 ReLU, then tanh heads), and Haiku's default initialisation:
