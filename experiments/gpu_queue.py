@@ -125,7 +125,9 @@ MINATAR_PPO = ("experiments/mujoco_delayed.py", "--preset", "minatar", "--method
                "--seed-start", "0", "--checkpoint-every", "4", "--no-progress")
 #: The study: 10 evaluation seeds at the anchor's 20M steps. PPO, φ_GCN, φ_DCN and φ_DCN with a
 #: constant Φ share a program (in two blocks of 5 seeds, 20 runs: a batch of 4096 envs × 128 steps
-#: is up to 1 GB a run), φ_DCN with a shuffled Φ has its own (experiments/merge_results.py joins them).
+#: is 524,288 samples; a PPO run's program needs 0.95 GiB, a φ_DCN run's 2.8 GiB, on XLA:CPU, so
+#: about 47 GiB for the 20: benchmarks/program_memory.py), φ_DCN with a shuffled Φ has its own
+#: (experiments/merge_results.py joins them).
 MINATAR_STUDY = ("experiments/mujoco_delayed.py", "--preset", "minatar", "--seeds", "5", "--checkpoint-every", "4",
                  "--no-progress")
 MINATAR_ARMS = {  # folder suffix -> (the arms, their flags)

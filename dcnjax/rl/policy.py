@@ -488,10 +488,18 @@ def trunk_actor_critic(trunk: nn.Module, actor: nn.Module, critic: nn.Module, sa
         out = logits(params, obs)
         return dist.log_prob(out, raw_action), dist.entropy(out, key)
 
-    def values(params, normalizer, obs, shaped: bool):
-        h = features(params, normalizer, obs)
+    def batch_values(params, obs, shaped: bool):
+        h = features(params, None, obs)
         v = critic.apply(params["value"], h)[..., 0]
         return v, (critic.apply(params["shaped_value"], h)[..., 0] if shaped else v)
+
+    def values(params, normalizer, obs, shaped: bool):
+        # A batch of batches (a rollout's (T, N, ...)) is valued one step at a time: the trunk's
+        # activations are many times its uint8 observations (32 float channels a cell), about
+        # 16 GiB for one run's batch of 4096 envs × 128 steps of MinAtar at once.
+        if obs.ndim - (sample.ndim - 1) >= 2:
+            return jax.lax.map(lambda o: values(params, normalizer, o, shaped), obs)
+        return batch_values(params, obs, shaped)
 
     def deterministic(params, normalizer, obs):
         return dist.mode(logits(params, obs))

@@ -379,11 +379,16 @@ def write_summary(out: Path, args: StudyArgs, seeds: list[int], records: list[di
     beside = "seed_table3" if cfg.delay > 1 and set(args.envs) <= set(published.SEED_TABLE3) else None
     main_runs, variants = records_lib.split_variants(records)
     report.write(
-        out, main_runs, ablations=variants, title=f"Delayed-reward MuJoCo (delay {cfg.delay}): return of the final policy",
+        out, main_runs, ablations=variants, title=f"{study_name(args.envs)} (delay {cfg.delay}): return of the final policy",
         header=f"Command: `{command}`  \nSeeds: {seeds}; preset {args.preset}; device {info['device']}; "
         f"jax {info['versions']['jax']}; dcnjax commit {info['commit'] or 'unknown'}.  \n" + final_return_note(cfg),
         published=beside,
     )
+
+
+def study_name(envs) -> str:
+    """The tables' title: the env family the study ran on (the script's name says MuJoCo)."""
+    return "MinAtar" if all(minatar.is_game(e) for e in envs) else "Delayed-reward MuJoCo"
 
 
 def final_return_note(cfg: TrainConfig) -> str:

@@ -268,6 +268,26 @@ def test_the_minatar_trunks_two_convolutions_are_one_function_with_one_initialis
         minatar_actor_critic((10, 10, 7), 4, conv="fft")
 
 
+def test_a_rollouts_values_are_computed_a_step_at_a_time_in_a_fraction_of_the_memory():
+    """A (T, N) batch of observations is valued one time step at a time (lax.map): the same
+    values as the N-wide batches one by one, in a fraction of the scratch memory of the same
+    batch valued at once, as one (T · N) batch (the negative control: what the trunk needed
+    before). On a GPU the whole batch's convolution outputs, T · N · 10 · 10 · 32 floats, are
+    materialised; XLA:CPU fuses more, so the bound here is relative (T = 32: ideally 1/32)."""
+    T, N = 32, 64
+    actor = minatar_actor_critic((10, 10, 4), 3)
+    params = actor.init(*jax.random.split(jax.random.key(2), 3))
+    obs = jnp.asarray((np.random.default_rng(6).random((T, N, 10, 10, 4)) < 0.2).astype(np.uint8))
+    v, v_shaped = actor.values(params, None, obs, True)
+    assert v.shape == v_shaped.shape == (T, N)
+    for t in (0, 17, T - 1):
+        np.testing.assert_array_equal(v[t], actor.values(params, None, obs[t], True)[0])
+    scratch = lambda f: jax.jit(f).lower(params, obs).compile().memory_analysis().temp_size_in_bytes
+    stepwise = scratch(lambda p, o: actor.values(p, None, o, True))
+    at_once = scratch(lambda p, o: actor.values(p, None, o.reshape((T * N,) + o.shape[2:]), True))
+    assert stepwise < at_once / 8
+
+
 def test_minatar_actor_critic_is_pgxs_network_with_haikus_initialisation():
     """pgx's MinAtar PPO network against a numpy forward pass (2×2 same-padded convolution, ReLU,
     2×2 average pool, dense 64 ReLU, then tanh heads), and Haiku's default initialisation:
