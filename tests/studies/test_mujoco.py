@@ -76,6 +76,9 @@ def test_minatars_games_are_envs_of_this_study():
     assert configs[("minatar-breakout", "dcn", 1, "")].shaping.graph_features == "flattened"
     with pytest.raises(SystemExit, match="or MinAtar's minatar-asterix"):
         study.check_flags(cli.parse(study.StudyArgs, ["--envs", "minatar-pong"]))
+    # its tables say which family they are of; a MuJoCo study's, or a mixed one's, keep their title
+    assert study.study_name(["minatar-breakout", "minatar-seaquest"]) == "MinAtar"
+    assert study.study_name(["hopper"]) == study.study_name(["hopper", "minatar-breakout"]) == "Delayed-reward MuJoCo"
 
 
 def test_controls_and_variants_trained_beside_the_methods():
