@@ -143,11 +143,22 @@ MINATAR_ARMS = {  # folder suffix -> (the arms, their flags)
 
 
 def minatar_steps() -> list[Step]:
-    """Our PPO against the anchor on its three quoted games, then the study, game by game."""
+    """Our PPO against the anchor on its three quoted games, the programs' memory and speed on the
+    card, then the study, game by game."""
     steps = [Step(f"minatar_ppo_{game}", f"our PPO at pgx's MinAtar PPO settings, {game}, seeds 0–4 (20M steps)",
                   "study", (*MINATAR_PPO, "--envs", f"minatar-{game}", "--out", "{out}"),
                   f"experiments/results/minatar_ppo/{game}") for game in MINATAR_GAMES[:3]]
-    return steps + [Step(f"minatar_{game}{suffix}", f"Table 2 in miniature, {game}: {arms} (20M steps)", "study",
+    benchmarks = [
+        Step("memory_minatar", "the device memory of the MinAtar study's programs on the card: PPO, φ_GCN and φ_DCN at "
+             "4096 envs × 128 steps, 5 seeds vmapped each (compiled, not run)", "benchmark",
+             ("benchmarks/program_memory.py", "--preset", "minatar", "--methods", "none", "gcn", "dcn", "--seeds", "5"),
+             str(RESULTS_MD), 300),
+        Step("throughput_minatar", "our MinAtar trainer's env steps/s on the card at the anchor's settings: PPO, φ_DCN, "
+             "5 vmapped seeds, XLA's convolution against the matmuls", "benchmark",
+             ("benchmarks/minatar_throughput.py", "--preset", "minatar", "--seeds", "5", "--repeats", "2"),
+             str(RESULTS_MD), 420),
+    ]
+    return steps + benchmarks + [Step(f"minatar_{game}{suffix}", f"Table 2 in miniature, {game}: {arms} (20M steps)", "study",
                          (*MINATAR_STUDY, "--envs", f"minatar-{game}", *flags, "--out", "{out}"),
                          f"experiments/results/minatar/{game}{suffix}")
                     for game in MINATAR_GAMES for suffix, (arms, flags) in MINATAR_ARMS.items()]
