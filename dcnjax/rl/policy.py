@@ -16,6 +16,7 @@ state has one structure).
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any, Callable, NamedTuple
 
 import flax.linen as nn
@@ -452,6 +453,11 @@ def _checked_conv(conv: str | None) -> str:
     return conv
 
 
+#: The most observations a :func:`trunk_actor_critic` values in one go (whole steps of a rollout,
+#: at least one): at MinAtar's 32 convolution channels a cell, 0.2 GiB of activations.
+VALUE_BLOCK = 16_384
+
+
 def trunk_actor_critic(trunk: nn.Module, actor: nn.Module, critic: nn.Module, sample: jax.Array,
                        num_actions: int) -> ActorCritic:
     """An actor-critic over discrete actions whose policy head and critics read one ``trunk``'s
@@ -494,11 +500,15 @@ def trunk_actor_critic(trunk: nn.Module, actor: nn.Module, critic: nn.Module, sa
         return v, (critic.apply(params["shaped_value"], h)[..., 0] if shaped else v)
 
     def values(params, normalizer, obs, shaped: bool):
-        # A batch of batches (a rollout's (T, N, ...)) is valued one step at a time: the trunk's
-        # activations are many times its uint8 observations (32 float channels a cell), about
-        # 16 GiB for one run's batch of 4096 envs × 128 steps of MinAtar at once.
-        if obs.ndim - (sample.ndim - 1) >= 2:
-            return jax.lax.map(lambda o: values(params, normalizer, o, shaped), obs)
+        # A batch of batches (a rollout's (T, N, ...)) of more than VALUE_BLOCK observations is
+        # valued VALUE_BLOCK at a time, whole steps: the trunk's activations are many times its
+        # uint8 observations (32 float channels a cell), about 16 GiB for one run's batch of 4096
+        # envs × 128 steps of MinAtar at once. A smaller batch is valued at once (a loop of
+        # steps costs XLA:CPU about 2× the update at 64 envs).
+        lead = obs.shape[:obs.ndim - (sample.ndim - 1)]
+        if len(lead) >= 2 and math.prod(lead) > VALUE_BLOCK:
+            steps = max(1, VALUE_BLOCK // math.prod(lead[1:]))
+            return jax.lax.map(lambda o: batch_values(params, o, shaped), obs, batch_size=steps)
         return batch_values(params, obs, shaped)
 
     def deterministic(params, normalizer, obs):

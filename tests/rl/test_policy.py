@@ -9,6 +9,7 @@ import pytest
 from brax.training.acme import running_statistics, specs
 from scipy import special, stats
 
+from dcnjax.rl import policy
 from dcnjax.rl.policy import (
     CONV_IMPLEMENTATIONS, NETWORKS, Action, CategoricalDistribution, cnn_actor_critic, minatar_actor_critic,
     mlp_actor_critic, strided_conv,
@@ -268,24 +269,30 @@ def test_the_minatar_trunks_two_convolutions_are_one_function_with_one_initialis
         minatar_actor_critic((10, 10, 7), 4, conv="fft")
 
 
-def test_a_rollouts_values_are_computed_a_step_at_a_time_in_a_fraction_of_the_memory():
-    """A (T, N) batch of observations is valued one time step at a time (lax.map): the same
-    values as the N-wide batches one by one, in a fraction of the scratch memory of the same
-    batch valued at once, as one (T · N) batch (the negative control: what the trunk needed
-    before). On a GPU the whole batch's convolution outputs, T · N · 10 · 10 · 32 floats, are
-    materialised; XLA:CPU fuses more, so the bound here is relative (T = 32: ideally 1/32)."""
+def test_a_large_rollout_is_valued_in_blocks_of_steps_in_a_fraction_of_the_memory(monkeypatch):
+    """A (T, N) batch of more than VALUE_BLOCK observations is valued VALUE_BLOCK at a time,
+    whole steps (lax.map): the same values as the N-wide batches one by one, in a fraction of
+    the scratch memory of the same batch valued at once (the negative control: what the trunk
+    needed before, 16 GiB a run at MinAtar's 4096 envs × 128 steps on a GPU). XLA:CPU fuses more
+    than XLA:GPU, so the bound is relative: blocks of 4 steps of 32 (ideally 1/8). A batch within
+    VALUE_BLOCK is valued at once: the same program as for one (T · N) batch."""
     T, N = 32, 64
+    monkeypatch.setattr(policy, "VALUE_BLOCK", 4 * N + 3)  # 4 whole steps a block (a remainder: 32 = 8 · 4)
     actor = minatar_actor_critic((10, 10, 4), 3)
     params = actor.init(*jax.random.split(jax.random.key(2), 3))
     obs = jnp.asarray((np.random.default_rng(6).random((T, N, 10, 10, 4)) < 0.2).astype(np.uint8))
     v, v_shaped = actor.values(params, None, obs, True)
     assert v.shape == v_shaped.shape == (T, N)
     for t in (0, 17, T - 1):
-        np.testing.assert_array_equal(v[t], actor.values(params, None, obs[t], True)[0])
+        np.testing.assert_allclose(v[t], actor.values(params, None, obs[t], True)[0], rtol=1e-6, atol=1e-7)
     scratch = lambda f: jax.jit(f).lower(params, obs).compile().memory_analysis().temp_size_in_bytes
-    stepwise = scratch(lambda p, o: actor.values(p, None, o, True))
+    blocks = scratch(lambda p, o: actor.values(p, None, o, True))
     at_once = scratch(lambda p, o: actor.values(p, None, o.reshape((T * N,) + o.shape[2:]), True))
-    assert stepwise < at_once / 8
+    assert blocks < at_once / 4
+    text = lambda f: jax.jit(f).lower(params, obs).as_text()
+    assert "while" in text(lambda p, o: actor.values(p, None, o, True))
+    monkeypatch.setattr(policy, "VALUE_BLOCK", T * N)  # within the block: at once, no loop
+    assert "while" not in text(lambda p, o: actor.values(p, None, o, True))
 
 
 def test_minatar_actor_critic_is_pgxs_network_with_haikus_initialisation():
