@@ -320,9 +320,22 @@ def strided_conv(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     )
 
 
+def windows_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """A stride-1 VALID convolution, ``x`` ``(..., H, W, C)`` channels last, ``kernel``
+    ``(k, k, C, D)``, as one matmul: the k² shifted windows of ``x`` stacked on the channel axis
+    (im2col), ``(..., H − k + 1, W − k + 1, k²C)``, times the kernel flattened to ``(k²C, D)``
+    (tested against XLA's convolution). One contraction over k²C, where :func:`strided_conv` at
+    stride 1 makes k² contractions over C: for MinAtar's 2×2 kernel on 4–10 channels, a matmul
+    over 16–40 inputs, not four over 4–10."""
+    k, (h, w) = kernel.shape[0], x.shape[-3:-1]
+    windows = [x[..., i:i + h - k + 1, j:j + w - k + 1, :] for i in range(k) for j in range(k)]
+    return jnp.concatenate(windows, axis=-1) @ kernel.reshape(-1, kernel.shape[-1])
+
+
 class _Conv(nn.Module):
-    """A VALID, strided convolution with a bias: ``lax.conv_general_dilated`` (``"xla"``) or
-    :func:`strided_conv` (``"matmul"``), the same parameters either way."""
+    """A VALID, strided convolution with a bias: ``lax.conv_general_dilated`` (``"xla"``),
+    :func:`strided_conv` (``"matmul"``) or, at stride 1, :func:`windows_conv` (``"windows"``),
+    the same parameters either way."""
 
     features: int
     size: int
@@ -336,6 +349,8 @@ class _Conv(nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         if self.implementation == "matmul":
             return strided_conv(x, kernel, self.stride) + bias
+        if self.implementation == "windows":
+            return windows_conv(x, kernel) + bias
         lead = x.shape[:-3]
         y = jax.lax.conv_general_dilated(
             x.reshape((-1,) + x.shape[-3:]), kernel, (self.stride, self.stride), "VALID",
@@ -398,8 +413,8 @@ class MinAtarTrunk(nn.Module):
     2×2 convolutions (same padding) and a ReLU, a 2×2 average pool, dense 64 and a ReLU; Haiku's
     default initialisation (the convolution's a truncated normal of variance 1/fan-in, the dense
     layer's a truncated normal of std 1/√fan-in; zero biases). Input ``(..., 10, 10, channels)``.
-    ``conv``: :data:`CONV_IMPLEMENTATIONS` (the parameters, and so the initialisation, are the
-    same either way)."""
+    ``conv``: :data:`CONV_IMPLEMENTATIONS` (``"matmul"``: :func:`windows_conv`; the parameters,
+    and so the initialisation, are the same either way)."""
 
     conv: str = "xla"
 
@@ -408,7 +423,7 @@ class MinAtarTrunk(nn.Module):
         lead, x = obs.shape[:-3], jnp.asarray(obs, jnp.float32).reshape((-1,) + obs.shape[-3:])
         init = nn.initializers.variance_scaling(1.0, "fan_in", "truncated_normal")
         if self.conv == "matmul":  # same padding of a 2×2 kernel: one row and column after, as XLA's
-            x = _Conv(32, 2, 1, init, "matmul", name="Conv_0")(jnp.pad(x, ((0, 0), (0, 1), (0, 1), (0, 0))))
+            x = _Conv(32, 2, 1, init, "windows", name="Conv_0")(jnp.pad(x, ((0, 0), (0, 1), (0, 1), (0, 0))))
         else:
             x = nn.Conv(32, (2, 2), padding="SAME", kernel_init=init, name="Conv_0")(x)
         x = nn.avg_pool(nn.relu(x), (2, 2), strides=(2, 2), padding="VALID")

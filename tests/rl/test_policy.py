@@ -12,7 +12,7 @@ from scipy import special, stats
 from dcnjax.rl import policy
 from dcnjax.rl.policy import (
     CONV_IMPLEMENTATIONS, NETWORKS, Action, CategoricalDistribution, cnn_actor_critic, minatar_actor_critic,
-    mlp_actor_critic, strided_conv,
+    mlp_actor_critic, strided_conv, windows_conv,
 )
 
 OBS, ACT, BATCH = 3, 2, 5
@@ -217,6 +217,23 @@ def test_strided_conv_is_the_convolution_and_has_its_gradients(size, stride, sid
     if stride > 1:
         with pytest.raises(ValueError, match="multiple of the stride"):
             strided_conv(jnp.asarray(x), jnp.asarray(w[:-1, :-1]), stride)
+
+
+@pytest.mark.parametrize("size, side, channels", [(2, 11, 4), (3, 9, 10), (1, 5, 3)])
+def test_windows_conv_is_the_stride_1_convolution_and_has_its_gradients(size, side, channels):
+    """The one-matmul convolution against numpy's windows and XLA's convolution, values and
+    gradients; a kernel with its window axes swapped is another function (a negative control)."""
+    rng = np.random.default_rng(size * side)
+    x = rng.normal(size=(3, side, side, channels)).astype(np.float32)
+    w = rng.normal(size=(size, size, channels, 6)).astype(np.float32)
+    got = windows_conv(jnp.asarray(x), jnp.asarray(w))
+    np.testing.assert_allclose(got, numpy_conv(x.astype(np.float64), w.astype(np.float64), 0.0, 1), rtol=1e-4, atol=1e-4)
+    xla = lambda x, w: jax.lax.conv_general_dilated(x, w, (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    loss = lambda conv: lambda x, w: jnp.sum(jnp.sin(conv(x, w)))
+    for a, b in zip(jax.grad(loss(windows_conv), (0, 1))(x, w), jax.grad(loss(xla), (0, 1))(x, w)):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-3)
+    if size > 1:
+        assert not np.allclose(windows_conv(jnp.asarray(x), jnp.asarray(w.swapaxes(0, 1))), got, atol=1e-2)
 
 
 @pytest.mark.parametrize("conv", CONV_IMPLEMENTATIONS)
