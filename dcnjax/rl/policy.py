@@ -454,8 +454,8 @@ def minatar_actor_critic(obs_shape: tuple[int, ...], num_actions: int, conv: str
     """pgx's MinAtar PPO network (the anchor of ``--preset minatar``): a :class:`MinAtarTrunk`
     shared by the policy's head (``num_actions`` logits) and the critics'. ``obs_shape``: one
     observation's, ``(10, 10, channels)``. ``conv``: the trunk's convolution (default
-    :func:`default_conv`: on a CPU the matmuls, 4.9× the env steps/s of XLA's convolution for one
-    seed and 13× for 4 vmapped seeds, benchmarks/RESULTS.md)."""
+    :func:`default_conv`: on a CPU the matmul, 3.2× the env steps/s of XLA's convolution for one
+    seed and 11× for 4 vmapped seeds, benchmarks/RESULTS.md)."""
     return trunk_actor_critic(MinAtarTrunk(_checked_conv(conv)), _MinAtarHead(num_actions), _MinAtarHead(1),
                               jnp.zeros((1, *obs_shape), jnp.float32), num_actions)
 
