@@ -2,6 +2,7 @@
 
     python -m dcnjax.studies.archive pack FOLDER TARGET.tar.gz     # what --resume needs, a few MB
     python -m dcnjax.studies.archive unpack TARGET.tar.gz INTO     # gives INTO/<FOLDER's name>
+    python -m dcnjax.studies.archive save ROOT STATE_DIR           # each unfinished study of ROOT, packed
     python -m dcnjax.studies.archive compress FOLDER               # its records as results.jsonl.xz
     python -m dcnjax.studies.archive restore [LISTING]             # the full records back from git
 
@@ -61,6 +62,16 @@ def pack(folder: Path, target: Path) -> None:
     partial.replace(target)
 
 
+def save(root: Path, into: Path) -> list[Path]:
+    """:func:`pack` each unfinished study folder of ``root`` (one with ``checkpoints/`` and no
+    ``table.md``) into ``into/<folder's name>.tar.gz``, as a long study's parts are committed
+    before a session ends; returns the archives written."""
+    unfinished = [f for f in sorted(Path(root).iterdir()) if (f / "checkpoints").is_dir() and not (f / "table.md").exists()]
+    for folder in unfinished:
+        pack(folder, Path(into) / f"{folder.name}.tar.gz")
+    return [Path(into) / f"{folder.name}.tar.gz" for folder in unfinished]
+
+
 def unpack(archive: Path, into: Path) -> Path:
     """Extract ``archive`` (one folder) into ``into``; returns the folder."""
     with tarfile.open(archive) as tar:
@@ -105,7 +116,7 @@ def restore(listing: Path = LISTING, root: Path = Path(".")) -> list[Path]:
 
 def main(argv: list[str]) -> int:
     usage = ("usage: python -m dcnjax.studies.archive pack FOLDER TARGET.tar.gz | unpack ARCHIVE INTO "
-             "| compress FOLDER | restore [LISTING]")
+             "| save ROOT STATE_DIR | compress FOLDER | restore [LISTING]")
     if argv[:1] == ["restore"] and len(argv) <= 2:
         try:
             written = restore(Path(argv[1]) if len(argv) == 2 else LISTING)
@@ -115,7 +126,7 @@ def main(argv: list[str]) -> int:
             return 1
         print(f"{len(written)} files restored from git ({sum(p.stat().st_size for p in written) / 2**20:.1f} MiB)")
         return 0
-    if not ((len(argv) == 3 and argv[0] in ("pack", "unpack")) or (len(argv) == 2 and argv[0] == "compress")):
+    if not ((len(argv) == 3 and argv[0] in ("pack", "unpack", "save")) or (len(argv) == 2 and argv[0] == "compress")):
         print(usage, file=sys.stderr)
         return 2
     verb, source, destination = (*argv, None)[:3]
@@ -129,6 +140,9 @@ def main(argv: list[str]) -> int:
         except ValueError as e:
             print(e, file=sys.stderr)
             return 1
+    elif verb == "save":
+        for path in save(Path(source), Path(destination)):
+            print(f"{path}: {path.stat().st_size / 2**20:.1f} MiB")
     elif verb == "pack":
         pack(Path(source), Path(destination))
         print(f"{destination}: {Path(destination).stat().st_size / 2**20:.1f} MiB")

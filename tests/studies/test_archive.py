@@ -3,8 +3,8 @@
 from dcnjax.studies import archive, records
 
 
-def study_folder(root):
-    folder = root / "study"
+def study_folder(root, name="study"):
+    folder = root / name
     for program, steps in (("hopper-dcn", (3, 4)), ("hopper-none", (2,))):
         for step in steps:
             (folder / "checkpoints" / program / str(step)).mkdir(parents=True)
@@ -74,3 +74,17 @@ def test_restore_brings_files_back_from_the_commits_listed(tmp_path, capsys):
     assert archive.restore(tmp_path / "full_records.txt", tmp_path) == [tmp_path / "study" / "results.jsonl.xz"]
     assert (tmp_path / "study" / "results.jsonl.xz").read_bytes() == b"\xfd7zXZ\x00full"
     assert git("ls-files") == ""  # git's index left alone: the restored file is not tracked again
+
+
+def test_save_packs_each_unfinished_study_of_a_root_and_nothing_else(tmp_path, capsys):
+    root = tmp_path / "root"
+    study_folder(root, "ant")
+    study_folder(root, "swimmer")
+    (study_folder(root, "hopper") / "table.md").write_text("done")  # finished: nothing to resume
+    (root / "notes").mkdir()  # not a study
+    assert archive.main(["save", str(root), str(tmp_path / "state")]) == 0
+    assert sorted(p.name for p in (tmp_path / "state").iterdir()) == ["ant.tar.gz", "swimmer.tar.gz"]
+    assert "ant.tar.gz: " in capsys.readouterr().out
+    unpacked = archive.unpack(tmp_path / "state" / "ant.tar.gz", tmp_path / "u")
+    assert sorted(p.name for p in (unpacked / "checkpoints" / "hopper-dcn").iterdir()) == ["4"]
+    assert archive.save(root / "notes", tmp_path / "none") == [] and not (tmp_path / "none").exists()

@@ -14,13 +14,7 @@ PY=${PYTHON:-python}
 HERE=$(cd "$(dirname "$0")" && pwd)
 if [ "${1:-}" = "--status" ]; then exec $PY -m dcnjax.studies.status "${2:?usage: run.sh --status OUT_ROOT}"; fi
 if [ "${1:-}" = "--save" ]; then
-  OUT=${2:?usage: run.sh --save OUT_ROOT STATE_DIR}; DEST=${3:?usage: run.sh --save OUT_ROOT STATE_DIR}
-  for dir in "$OUT"/*/; do
-    dir=${dir%/}
-    [ -d "$dir/checkpoints" ] && [ ! -f "$dir/table.md" ] || continue
-    $PY -m dcnjax.studies.archive pack "$dir" "$DEST/$(basename "$dir").tar.gz"
-  done
-  exit 0
+  exec $PY -m dcnjax.studies.archive save "${2:?usage: run.sh --save OUT_ROOT STATE_DIR}" "${3:?usage: run.sh --save OUT_ROOT STATE_DIR}"
 fi
 OUT=${1:?usage: run.sh OUT_ROOT [PART ...]}; shift
 STUDY="experiments/mujoco_delayed.py --preset minatar_cpu --seeds 5 --seed-start 100 --checkpoint-every 4 --no-progress"
