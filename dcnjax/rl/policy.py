@@ -359,8 +359,8 @@ class _Conv(nn.Module):
         return y.reshape(lead + y.shape[1:]) + bias
 
 
-#: How :class:`NatureTrunk` and :class:`MinAtarTrunk` convolve: XLA's convolution, or
-#: :func:`strided_conv`'s matmuls.
+#: How :class:`NatureTrunk` and :class:`MinAtarTrunk` convolve: XLA's convolution, or matmuls
+#: (:func:`strided_conv`'s; MinAtar's :func:`windows_conv`).
 CONV_IMPLEMENTATIONS: tuple[str, ...] = ("xla", "matmul")
 
 
@@ -518,8 +518,7 @@ def trunk_actor_critic(trunk: nn.Module, actor: nn.Module, critic: nn.Module, sa
         # A batch of batches (a rollout's (T, N, ...)) of more than VALUE_BLOCK observations is
         # valued VALUE_BLOCK at a time, whole steps: the trunk's activations are many times its
         # uint8 observations (32 float channels a cell), about 16 GiB for one run's batch of 4096
-        # envs × 128 steps of MinAtar at once. A smaller batch is valued at once (a loop of
-        # steps costs XLA:CPU about 2× the update at 64 envs).
+        # envs × 128 steps of MinAtar at once. A smaller batch is valued at once, one batch.
         lead = obs.shape[:obs.ndim - (sample.ndim - 1)]
         if len(lead) >= 2 and math.prod(lead) > VALUE_BLOCK:
             steps = max(1, VALUE_BLOCK // math.prod(lead[1:]))
