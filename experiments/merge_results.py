@@ -23,7 +23,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from dcnjax.studies import cli, provenance, records, report
+from dcnjax.studies import cli, provenance, published, records, report
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,9 +39,10 @@ class Args:
     (a main input's own controls and variants, --constant-phi and --ppo-gae-lambdas, are too)."""
     title: str = "Delayed-reward MuJoCo: return of the final policy"
     """The report's title."""
-    published: Literal["seed_table3", "cleanrl_ppo", "none"] = "seed_table3"
+    published: Literal["auto", "seed_table3", "cleanrl_ppo", "none"] = "auto"
     """The published table set beside ours: the seed's Table 3, Gym PPO (CleanRL, for an
-    undelayed baseline), or none."""
+    undelayed baseline), or none; auto: the seed's Table 3 where every main run's env is one of
+    its tasks (MJX's ports or Gymnasium's v5), else none (a MinAtar or Atari merge)."""
 
 
 def read_inputs(paths: tuple[Path, ...]) -> list[tuple[Path, list[dict]]]:
@@ -98,6 +99,13 @@ def parts_table(parts: list[tuple[Path, list[dict]]]) -> str:
     return "\n".join(lines) + f"\n\nRun time of all parts together: {total:.0f} s ({total / 3600:.2f} h).\n"
 
 
+def published_tables(choice: str, runs: list[dict]) -> str | None:
+    """``--published`` as :func:`dcnjax.studies.report.write` takes it (None: no table beside ours)."""
+    if choice == "auto":
+        return "seed_table3" if runs and {r["env"] for r in runs} <= set(published.SEED_TABLE3) else None
+    return None if choice == "none" else choice
+
+
 def main(args: Args) -> None:
     main_parts, ablation_parts = read_inputs(args.inputs), read_inputs(args.ablations)
     # A main part's controls and variants trained beside its methods (--constant-phi,
@@ -114,7 +122,7 @@ def main(args: Args) -> None:
     except OSError as e:
         raise cli.fail(f"cannot write to --out {args.out}: {e.strerror or e}") from None
     report.write(args.out, main_runs, title=args.title, header=header, ablations=ablation_runs,
-                 published=None if args.published == "none" else args.published,
+                 published=published_tables(args.published, main_runs),
                  footer="## Parts\n\n" + parts_table(main_parts + ablation_parts))
 
 

@@ -226,3 +226,12 @@ def test_the_final_records_alone_make_the_same_table(tmp_path, capsys):
     assert "figures left as they are" in capsys.readouterr().out
     assert (tmp_path / "final" / "table.md").read_text() == (tmp_path / "full" / "table.md").read_text()
     assert not list((tmp_path / "final").glob("*.png"))
+
+
+def test_the_seeds_table3_stands_beside_ours_only_where_every_env_is_one_of_its_tasks():
+    runs = lambda *envs: [run(env, "dcn", 100, 1.0) for env in envs]
+    assert merge_results.published_tables("auto", runs("hopper", "Walker2d-v5")) == "seed_table3"
+    assert merge_results.published_tables("auto", runs("minatar-breakout")) is None
+    assert merge_results.published_tables("auto", runs("hopper", "minatar-breakout")) is None
+    assert merge_results.published_tables("none", runs("hopper")) is None
+    assert merge_results.published_tables("cleanrl_ppo", runs("minatar-breakout")) == "cleanrl_ppo"
