@@ -3,13 +3,12 @@ order, each with its arms' flags, a finished one skipped, a checkpointed one res
 one refused before any runs. A stand-in for Python records each study command; nothing trains."""
 
 import os
-import shutil
 import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import pytest
+
+from tests.experiments.drivers import copy_alone, fake_python
 
 SCRIPT = Path(__file__).parents[2] / "experiments" / "results" / "minatar_cpu" / "run.sh"
 PARTS = ["breakout", "breakout_shuffled", "seaquest", "seaquest_shuffled"]
@@ -19,15 +18,9 @@ PARTS = ["breakout", "breakout_shuffled", "seaquest", "seaquest_shuffled"]
 def driver(tmp_path):
     """run.sh copied alone into a folder (no committed results beside it), and a fake PYTHON
     that logs each study command's part, arms and --resume to events.log."""
-    here = tmp_path / "minatar_cpu"
-    here.mkdir()
-    shutil.copy(SCRIPT, here / "run.sh")
+    here = copy_alone(SCRIPT, tmp_path / "minatar_cpu").parent
     events = tmp_path / "events.log"
-    fake = tmp_path / "python"
-    fake.write_text(textwrap.dedent(f"""\
-        #!{sys.executable}
-        import sys
-        args = sys.argv[1:]
+    fake = fake_python(tmp_path / "python", f"""\
         part = args[args.index("--out") + 1].rsplit("/", 1)[-1]
         env = args[args.index("--envs") + 1]
         methods = []
@@ -37,11 +30,9 @@ def driver(tmp_path):
             methods.append(a)
         with open({str(events)!r}, "a") as f:
             f.write(" ".join([part, env, args[args.index("--preset") + 1], args[args.index("--seed-start") + 1],
-                              "+".join(methods),
-                              "constant" if "--constant-phi" in args else "", "shuffled" if "shuffled" in args else "",
-                              str("--resume" in args)]) + "\\n")
-        """))
-    fake.chmod(0o755)
+                              "+".join(methods), "constant" if "--constant-phi" in args else "",
+                              "shuffled" if "shuffled" in args else "", str("--resume" in args)]) + "\\n")
+        """)
 
     def run(*parts):
         out = subprocess.run(["bash", str(here / "run.sh"), str(tmp_path / "out"), *parts],

@@ -6,11 +6,12 @@ import os
 import shutil
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
+
+from tests.experiments.drivers import copy_alone, fake_python
 
 SCRIPT = Path(__file__).parents[2] / "experiments" / "results" / "table3_v5" / "run.sh"
 PARTS = ["walker2d_reference", "halfcheetah_reference", "hopper_ours"]
@@ -22,23 +23,16 @@ pytestmark = pytest.mark.skipif(shutil.which("flock") is None or sys.platform !=
 def driver(tmp_path):
     """run.sh copied alone into a folder (no committed state or tables beside it), and a fake
     PYTHON that logs each study's start and end (its --out) to events.log and sleeps a little."""
-    here = tmp_path / "table3_v5"
-    here.mkdir()
-    shutil.copy(SCRIPT, here / "run.sh")
+    here = copy_alone(SCRIPT, tmp_path / "table3_v5").parent
     events = tmp_path / "events.log"
-    fake = tmp_path / "python"
-    fake.write_text(textwrap.dedent(f"""\
-        #!{sys.executable}
-        import sys, time
-        args = sys.argv[1:]
+    fake = fake_python(tmp_path / "python", f"""\
         part = args[args.index("--out") + 1].rsplit("/", 1)[-1]
         with open({str(events)!r}, "a") as f:
             f.write(f"start {{part}} {{'--resume' in args}}\\n")
         time.sleep(0.6)
         with open({str(events)!r}, "a") as f:
             f.write(f"end {{part}}\\n")
-        """))
-    fake.chmod(0o755)
+        """)
 
     def run(*parts, jobs=None):
         env = {**os.environ, "PYTHON": str(fake)}
