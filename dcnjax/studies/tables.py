@@ -333,19 +333,27 @@ def verdict(estimates: list[stats.Estimate]) -> str:
     return "not separated"
 
 
-def claims(controls: tuple[tuple[str, str], ...] = ()) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
+def claims(controls: tuple[tuple[str, str], ...] = (),
+           delayed: bool = True) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
     """The seed's three claims as the comparisons P(X > Y) each needs above 0.5: φ_DCN over
-    φ_GCN; φ_DCN over PPO on the delayed reward; and, for a gain to be the graph's, φ_DCN over
-    PPO and over every control in ``controls`` (pairs of :func:`ablation_pairs`: a constant or
-    shuffled Φ, PPO's own variants); without controls, no third claim."""
+    φ_GCN; φ_DCN over PPO (on the delayed reward, Table 3's claim; ``delayed=False`` names it
+    without the delay, Table 2's); and, for a gain to be the graph's, φ_DCN over PPO and over
+    every control in ``controls`` (pairs of :func:`ablation_pairs`: a constant or shuffled Φ,
+    PPO's own variants); without controls, no third claim."""
     mine = tuple(p for p in controls if p[0] == "φ_DCN")
     return (("1. φ_DCN beats φ_GCN", (("φ_DCN", "φ_GCN"),)),
-            ("2. φ_DCN beats PPO under the delay", (("φ_DCN", "PPO"),))) + (
+            ("2. φ_DCN beats PPO" + (" under the delay" if delayed else ""), (("φ_DCN", "PPO"),))) + (
         (("3. the gain is the graph's (φ_DCN beats PPO and every control)", (("φ_DCN", "PPO"),) + mine),) if mine else ())
 
 
 #: The name of the row that averages every environment (stratified bootstrap).
 ALL = "**all**"
+
+
+def is_delayed(records: list[dict]) -> bool:
+    """Whether any run of ``records`` trained on a delayed reward (``delay`` > 1); the claims
+    of an undelayed study (MinAtar's, Table 2's question) are named without the delay."""
+    return any(r["config"]["delay"] > 1 for r in records)
 
 
 def claim_estimates(records: list[dict], controls: tuple[tuple[str, str], ...] = (),
@@ -360,7 +368,7 @@ def claim_estimates(records: list[dict], controls: tuple[tuple[str, str], ...] =
     scores = lambda env, a: finite_scores(groups.get((env, a), []), field)
     out = {}
     for env in envs + ([ALL] if len(envs) > 1 else []):
-        for claim, pairs in claims(controls):
+        for claim, pairs in claims(controls, is_delayed(records)):
             found = []
             for x, y in pairs:
                 tasks = [(scores(e, x), scores(e, y)) for e in (envs if env == ALL else [env])]
@@ -387,7 +395,7 @@ def claims_table(records: list[dict], controls: tuple[tuple[str, str], ...] = ()
              "|" + "---|" * (len(fields) + 2)]
     envs = list(dict.fromkeys(r["env"] for r in records))
     for env in envs + ([ALL] if len(envs) > 1 else []):
-        for claim, _ in claims(controls):
+        for claim, _ in claims(controls, is_delayed(records)):
             cells = [cell(found[f].get(env, {}).get(claim, [])) for f in fields]
             if any(c != "–" for c in cells):
                 lines.append(f"| {env} | {claim} | " + " | ".join(cells) + " |")

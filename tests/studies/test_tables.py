@@ -108,6 +108,15 @@ def test_a_claims_verdict_needs_every_comparison_above_even():
     assert len(tables.claims()) == 2  # no control, no claim that the gain is the graph's
 
 
+def test_an_undelayed_studys_second_claim_is_named_without_the_delay():
+    run = lambda method, seed, final, delay: {**record("breakout", method, seed, final), "config": {"delay": delay}}
+    for delay, name in ((1, "| breakout | 2. φ_DCN beats PPO | **yes**"), (20, "| breakout | 2. φ_DCN beats PPO under the delay | **yes**")):
+        records = [run(m, s, (10.0 if m == "dcn" else 0.0) + s, delay) for m in ("none", "dcn") for s in range(5)]
+        table = tables.claims_table(records)
+        assert name in table, table
+        assert ("under the delay" in table) == (delay > 1)
+
+
 def test_the_reference_recipe_is_named_in_the_report():
     shaped = lambda method, mode, delta=0.6: {"method": method, "config": {"shaping": {"graph_mode": mode, "delta": delta}}}
     ppo = {"method": "none", "config": {"shaping": None}}
