@@ -14,8 +14,8 @@ PPO as pgx's ``examples/minatar-ppo/train.py`` runs it):
 3. ``--seeds`` PPO seeds vmapped in one program against one at a time (aggregate env steps/s; the
    sequential time is the one-seed run's times ``--seeds``);
 4. with ``--compare-conv``, 1 and 3 again with the trunk's other convolution
-   (:data:`dcnjax.rl.policy.CONV_IMPLEMENTATIONS`; the default is :func:`~dcnjax.rl.policy.default_conv`'s,
-   the matmuls on a CPU and XLA's convolution on a GPU);
+   (:data:`dcnjax.rl.policy.CONV_IMPLEMENTATIONS`; the default is
+   :func:`~dcnjax.rl.policy.minatar_default_conv`'s, the matmul, on every backend);
 5. with ``--evaluation``, PPO evaluated after every update (the config's ``--eval-envs`` episodes,
    sampled actions): the anchor's own schedule;
 6. with ``--anchor-python`` and ``--anchor-script``, the anchor's ``train.py`` run as a subprocess
@@ -134,8 +134,8 @@ def planned_runs(args: Args, base: config_lib.TrainConfig) -> dict[str, tuple[co
 
 
 def default_and_other_conv() -> tuple[str, str]:
-    """The trunk's convolution on this backend (:func:`~dcnjax.rl.policy.default_conv`) and the other."""
-    conv = policy.default_conv()
+    """The trunk's default convolution (:func:`~dcnjax.rl.policy.minatar_default_conv`) and the other."""
+    conv = policy.minatar_default_conv()
     return conv, next(c for c in policy.CONV_IMPLEMENTATIONS if c != conv)
 
 
@@ -308,7 +308,7 @@ def main(args: Args) -> dict:
                   f"**{vmapped['steps_per_s'] / ppo['steps_per_s']:.2f}×**"]
     conv, other = default_and_other_conv()
     if args.compare_conv:
-        lines[-1] += (f"; the {conv} convolution (this backend's default) over the {other}, one seed: **"
+        lines[-1] += (f"; the {conv} convolution (the default) over the {other}, one seed: **"
                       f"{ppo['steps_per_s'] / rows[f'PPO, {other} convolution']['steps_per_s']:.2f}×**, {args.seeds} "
                       f"vmapped seeds: **{vmapped['steps_per_s'] / rows[f'{vmapped_name(args)}, {other} convolution']['steps_per_s']:.2f}×**")
     if anchor is not None:

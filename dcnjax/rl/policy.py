@@ -365,8 +365,17 @@ CONV_IMPLEMENTATIONS: tuple[str, ...] = ("xla", "matmul")
 
 
 def default_conv() -> str:
-    """``"matmul"`` on a CPU (see :func:`strided_conv`), ``"xla"`` (cuDNN) on a GPU."""
+    """:class:`NatureTrunk`'s convolution: ``"matmul"`` on a CPU (see :func:`strided_conv`),
+    ``"xla"`` (cuDNN) on a GPU."""
     return "matmul" if jax.default_backend() == "cpu" else "xla"
+
+
+def minatar_default_conv() -> str:
+    """:class:`MinAtarTrunk`'s convolution: ``"matmul"`` (:func:`windows_conv`) on every backend.
+    PPO at pgx's MinAtar settings (benchmarks/RESULTS.md, ``minatar_throughput.py``): on a 2-core
+    CPU 3.2× XLA's convolution's env steps/s for one seed, 11× for 4 vmapped seeds; on an H200
+    1.18× for one seed and 3.8× for 5 vmapped seeds, where XLA's becomes a grouped convolution."""
+    return "matmul"
 
 
 class NatureTrunk(nn.Module):
@@ -454,9 +463,9 @@ def minatar_actor_critic(obs_shape: tuple[int, ...], num_actions: int, conv: str
     """pgx's MinAtar PPO network (the anchor of ``--preset minatar``): a :class:`MinAtarTrunk`
     shared by the policy's head (``num_actions`` logits) and the critics'. ``obs_shape``: one
     observation's, ``(10, 10, channels)``. ``conv``: the trunk's convolution (default
-    :func:`default_conv`: on a CPU the matmul, 3.2× the env steps/s of XLA's convolution for one
-    seed and 11× for 4 vmapped seeds, benchmarks/RESULTS.md)."""
-    return trunk_actor_critic(MinAtarTrunk(_checked_conv(conv)), _MinAtarHead(num_actions), _MinAtarHead(1),
+    :func:`minatar_default_conv`, the matmul)."""
+    return trunk_actor_critic(MinAtarTrunk(_checked_conv(conv or minatar_default_conv())), _MinAtarHead(num_actions),
+                              _MinAtarHead(1),
                               jnp.zeros((1, *obs_shape), jnp.float32), num_actions)
 
 

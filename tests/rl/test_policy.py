@@ -286,6 +286,20 @@ def test_the_minatar_trunks_two_convolutions_are_one_function_with_one_initialis
         minatar_actor_critic((10, 10, 7), 4, conv="fft")
 
 
+def test_minatars_trunk_convolves_by_the_matmul_on_every_backend(monkeypatch):
+    """MinAtar's default convolution is the matmul on a GPU too (where the Atari trunk's is XLA's):
+    under vmap XLA's convolution becomes a grouped one, 0.26× the matmul's env steps/s for 5 seeds
+    on an H200 (benchmarks/RESULTS.md). The program text shows it: no convolution op; with
+    ``conv="xla"``, the negative control, one."""
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert policy.default_conv() == "xla"  # the Atari trunk's choice on a GPU is unchanged
+    obs = jnp.zeros((8, 10, 10, 4), jnp.float32)
+    text = lambda actor: jax.jit(lambda p, o: actor.values(p, None, o, False)[0]).lower(
+        actor.init(*jax.random.split(jax.random.key(0), 3)), obs).as_text()
+    assert "convolution" not in text(minatar_actor_critic((10, 10, 4), 3))
+    assert "convolution" in text(minatar_actor_critic((10, 10, 4), 3, conv="xla"))
+
+
 def test_a_large_rollout_is_valued_in_blocks_of_steps_in_a_fraction_of_the_memory(monkeypatch):
     """A (T, N) batch of more than VALUE_BLOCK observations is valued VALUE_BLOCK at a time,
     whole steps (lax.map): the same values as the N-wide batches one by one, in a fraction of
