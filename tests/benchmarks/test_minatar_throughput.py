@@ -80,7 +80,7 @@ def test_a_tiny_run_writes_its_section_with_positive_figures(bench, tmp_path, mo
     results = bench.main(args)
     text = (tmp_path / "RESULTS.md").read_text()
     assert text.count("## minatar_throughput.py — ") == 1 and "`train.py` (sha256 " in text
-    assert "the matmul convolution (this backend's default) over the xla, one seed: **" in text
+    assert "the matmul convolution (the default) over the xla, one seed: **" in text
     for row in ("PPO", "φ_DCN", "PPO, 2 seeds vmapped", "PPO, xla convolution", "PPO, 2 seeds vmapped, xla convolution"):
         rate = re.search(rf"^\| {re.escape(row)} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+% \| ([\d,]+) \|", text, re.M)
         assert rate and int(rate.group(1).replace(",", "")) > 0, row
