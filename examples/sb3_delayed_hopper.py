@@ -21,13 +21,14 @@ the true return over seeds with 95% bootstrap CIs, the probability that the φ_D
 beats each other run, the share of the delay gap it recovers, every seed, and what the shaped
 runs' last fits' diagnostics say. Each run's record is appended to ``--out`` as the run ends, so an
 interrupted invocation loses only the runs in flight: ``--resume`` trains the runs the file lacks.
+A finished file may be kept compressed as ``OUT.xz`` (``dcnjax.studies.records.compress``): it is
+read where ``OUT`` is, and a new record writes the plain file in its place.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import json
 import multiprocessing
 import time
 from pathlib import Path
@@ -38,7 +39,7 @@ import tyro
 
 from dcnjax import ShapingConfig
 from dcnjax.gymnasium import DCNShaping, DelayedReward
-from dcnjax.studies import provenance, stats, tables
+from dcnjax.studies import provenance, records, stats, tables
 
 @dataclasses.dataclass(frozen=True)
 class Run:
@@ -160,11 +161,10 @@ def settings(args: Args) -> dict:
 
 def recorded(args: Args) -> dict[tuple[str, int], dict]:
     """The records ``--out`` holds for these settings, by (run, seed)."""
-    if args.out is None or not args.out.exists():
+    if args.out is None or records.stored(args.out) is None:  # the file, or its compressed form OUT.xz
         return {}
     same = settings(args)
-    records = (json.loads(line) for line in args.out.read_text(encoding="utf-8").splitlines() if line.strip())
-    return {(r["run"], r["seed"]): r for r in records if all(r.get(k) == v for k, v in same.items())}
+    return {(r["run"], r["seed"]): r for r in records.read_records(args.out) if all(r.get(k) == v for k, v in same.items())}
 
 
 def trained(args: Args, jobs: list[tuple[str, int]]):
@@ -195,15 +195,14 @@ def main(args: Args) -> list[dict]:
     for count, record in enumerate(trained(args, todo), 1):
         done[record["run"], record["seed"]] = record = {**record, **info}
         if args.out is not None:
-            with open(args.out, "a", encoding="utf-8") as f:
-                f.write(json.dumps(record) + "\n")
+            records.append_records(args.out, [record])
         print(f"[{count}/{len(todo)}] {record['run']}, seed {record['seed']}: true return {record['true_return']:.1f} "
               f"({record['seconds']:.0f} s)", flush=True)
-    records = [done[job] for job in jobs]
+    results = [done[job] for job in jobs]
     print(f"{args.env_id}, reward delayed by {args.delay}, {args.total_steps:,} steps per run, seeds {list(args.seeds)}, "
           f"true return of the final deterministic policy over {args.eval_episodes} episodes")
-    print(summary(records))
-    return records
+    print(summary(results))
+    return results
 
 
 if __name__ == "__main__":

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dcnjax.studies import records as records_io
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
@@ -72,7 +74,14 @@ def test_records_are_written_as_runs_end_and_resume_trains_only_the_missing(monk
     assert records[0] == json.loads(first[0]) and [r["run"] for r in records] == ["PPO", "PPO, undelayed", "PPO + constant Φ"]
     assert "1 of 3 runs already in" in capsys.readouterr().out
 
-    # Records of other settings are not these runs: a longer budget trains its own.
+    # Kept compressed (as the committed records are), the file is read where it was: nothing is retrained.
+    packed = records_io.compress(out)
+    trained.clear()
+    again = example.main(example.Args(runs=("PPO", "PPO, undelayed", "PPO + constant Φ"), resume=True, **tiny))
+    assert trained == [] and again == [json.loads(line) for line in lines] and packed.is_file() and not out.exists()
+
+    # Records of other settings are not these runs: a longer budget trains its own, appended to the old ones.
     trained.clear()
     example.main(example.Args(**{**tiny, "total_steps": 384}, runs=("PPO",)))
     assert trained == [("PPO", 3)]
+    assert out.read_text().splitlines()[:3] == lines and not packed.exists()
