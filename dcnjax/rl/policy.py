@@ -464,9 +464,9 @@ def minatar_actor_critic(obs_shape: tuple[int, ...], num_actions: int, conv: str
     shared by the policy's head (``num_actions`` logits) and the critics'. ``obs_shape``: one
     observation's, ``(10, 10, channels)``. ``conv``: the trunk's convolution (default
     :func:`minatar_default_conv`, the matmul)."""
-    return trunk_actor_critic(MinAtarTrunk(_checked_conv(conv or minatar_default_conv())), _MinAtarHead(num_actions),
-                              _MinAtarHead(1),
-                              jnp.zeros((1, *obs_shape), jnp.float32), num_actions)
+    trunk = MinAtarTrunk(_checked_conv(conv or minatar_default_conv()))
+    return trunk_actor_critic(trunk, _MinAtarHead(num_actions), _MinAtarHead(1), jnp.zeros((1, *obs_shape), jnp.float32),
+                              num_actions)
 
 
 def _checked_conv(conv: str | None) -> str:
