@@ -183,6 +183,9 @@ def main(args: Args) -> list[dict]:
     unknown = [run for run in args.runs if run not in RUNS]
     if unknown:
         raise SystemExit(f"error: unknown run(s) {unknown}; valid: {', '.join(RUNS)}")
+    if args.out is not None and args.out.name.endswith(records.COMPRESSED):
+        raise SystemExit(f"error: --out names the plain records file ({args.out.name.removesuffix(records.COMPRESSED)}); "
+                         f"its compressed form {args.out.name} is read in its place")
     jobs = [(run, seed) for seed in args.seeds for run in args.runs]
     done = {job: record for job, record in recorded(args).items() if job in jobs}
     if done and not args.resume:

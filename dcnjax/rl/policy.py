@@ -374,7 +374,7 @@ def minatar_default_conv() -> str:
     """:class:`MinAtarTrunk`'s convolution: ``"matmul"`` (:func:`windows_conv`) on every backend.
     PPO at pgx's MinAtar settings (benchmarks/RESULTS.md, ``minatar_throughput.py``): on a 2-core
     CPU 3.2× XLA's convolution's env steps/s for one seed, 11× for 4 vmapped seeds; on an H200
-    1.18× for one seed and 3.8× for 5 vmapped seeds, where XLA's becomes a grouped convolution."""
+    1.19× for one seed and 3.7× for 5 vmapped seeds, where XLA's becomes a grouped convolution."""
     return "matmul"
 
 
@@ -422,10 +422,10 @@ class MinAtarTrunk(nn.Module):
     2×2 convolutions (same padding) and a ReLU, a 2×2 average pool, dense 64 and a ReLU; Haiku's
     default initialisation (the convolution's a truncated normal of variance 1/fan-in, the dense
     layer's a truncated normal of std 1/√fan-in; zero biases). Input ``(..., 10, 10, channels)``.
-    ``conv``: :data:`CONV_IMPLEMENTATIONS` (``"matmul"``: :func:`windows_conv`; the parameters,
-    and so the initialisation, are the same either way)."""
+    ``conv``: :data:`CONV_IMPLEMENTATIONS` (``"matmul"``: :func:`windows_conv`, the default; the
+    parameters, and so the initialisation, are the same either way)."""
 
-    conv: str = "xla"
+    conv: str = "matmul"
 
     @nn.compact
     def __call__(self, obs):

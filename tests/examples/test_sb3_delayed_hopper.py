@@ -41,6 +41,8 @@ def test_sb3_ppo_on_delayed_hopper_with_the_shaping_and_its_controls(capsys, tmp
     assert [json.loads(line)["run"] for line in out.read_text().splitlines()] == [r["run"] for r in records]
     with pytest.raises(SystemExit, match="unknown run"):
         example.main(example.Args(runs=("PPO + ψ",)))
+    with pytest.raises(SystemExit, match=r"--out names the plain records file \(sb3.jsonl\)"):
+        example.main(example.Args(out=Path("sb3.jsonl.xz")))  # appending would write plain lines into it
 
 
 def test_records_are_written_as_runs_end_and_resume_trains_only_the_missing(monkeypatch, tmp_path, capsys):

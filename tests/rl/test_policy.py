@@ -288,7 +288,7 @@ def test_the_minatar_trunks_two_convolutions_are_one_function_with_one_initialis
 
 def test_minatars_trunk_convolves_by_the_matmul_on_every_backend(monkeypatch):
     """MinAtar's default convolution is the matmul on a GPU too (where the Atari trunk's is XLA's):
-    under vmap XLA's convolution becomes a grouped one, 0.26× the matmul's env steps/s for 5 seeds
+    under vmap XLA's convolution becomes a grouped one, 0.27× the matmul's env steps/s for 5 seeds
     on an H200 (benchmarks/RESULTS.md). The program text shows it: no convolution op; with
     ``conv="xla"``, the negative control, one."""
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")

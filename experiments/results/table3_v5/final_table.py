@@ -124,8 +124,9 @@ def claims_section(by_env: dict[str, list[dict] | None], field: str) -> str:
     """Markdown: one row per env of :data:`ENVS` (not run yet where unfinished) and one over every
     finished env, the verdict on each of the seed's three claims on the
     :func:`~dcnjax.studies.tables.score` ``field``."""
-    found = tables.claim_estimates([r for rs in by_env.values() if rs for r in rs], CONTROLS, field)
-    claims = [name for name, _ in tables.claims(CONTROLS)]
+    finished = [r for rs in by_env.values() if rs for r in rs]
+    found = tables.claim_estimates(finished, CONTROLS, field)
+    claims = [name for name, _ in tables.claims(CONTROLS, tables.is_delayed(finished))]
     done = [env for env, rs in by_env.items() if rs]
     seeds = lambda env: str(len({r["seed"] for r in by_env[env]})) if by_env[env] else "–"
     cells = lambda env: [claim_cell(found.get(env, {}).get(c, [])) for c in claims]
