@@ -366,9 +366,9 @@ def claim_estimates(records: list[dict], controls: tuple[tuple[str, str], ...] =
     groups = grouped(records)
     envs = list(dict.fromkeys(r["env"] for r in records))
     scores = lambda env, a: finite_scores(groups.get((env, a), []), field)
-    out = {}
+    out, named = {}, claims(controls, is_delayed(records))
     for env in envs + ([ALL] if len(envs) > 1 else []):
-        for claim, pairs in claims(controls, is_delayed(records)):
+        for claim, pairs in named:
             found = []
             for x, y in pairs:
                 tasks = [(scores(e, x), scores(e, y)) for e in (envs if env == ALL else [env])]
@@ -393,9 +393,9 @@ def claims_table(records: list[dict], controls: tuple[tuple[str, str], ...] = ()
                          + "; ".join(f"P({x} > {y}) = {fmt(e)}" for x, y, e in ests)) if ests else "–"
     lines = ["| env | claim | " + " | ".join(f"{SCORE_LABELS[f]}: verdict, P(X > Y)" for f in fields) + " |",
              "|" + "---|" * (len(fields) + 2)]
-    envs = list(dict.fromkeys(r["env"] for r in records))
+    envs, named = list(dict.fromkeys(r["env"] for r in records)), claims(controls, is_delayed(records))
     for env in envs + ([ALL] if len(envs) > 1 else []):
-        for claim, _ in claims(controls, is_delayed(records)):
+        for claim, _ in named:
             cells = [cell(found[f].get(env, {}).get(claim, [])) for f in fields]
             if any(c != "–" for c in cells):
                 lines.append(f"| {env} | {claim} | " + " | ".join(cells) + " |")
