@@ -419,9 +419,16 @@ def cnn_actor_critic(frame_shape: tuple[int, ...], num_actions: int, conv: str |
 
 class MinAtarTrunk(nn.Module):
     """The convolutional trunk of pgx's MinAtar PPO (``examples/minatar-ppo``, PureJaxRL's): 32
-    2×2 convolutions (same padding) and a ReLU, a 2×2 average pool, dense 64 and a ReLU; Haiku's
-    default initialisation (the convolution's a truncated normal of variance 1/fan-in, the dense
-    layer's a truncated normal of std 1/√fan-in; zero biases). Input ``(..., 10, 10, channels)``.
+    2×2 convolutions (same padding) and a ReLU, the anchor's average pool, dense 64 and a ReLU;
+    Haiku's default initialisation (every kernel a truncated normal of std 1/√fan-in, cut at
+    ±2 std, its std not corrected; zero biases). Input ``(..., 10, 10, channels)``.
+
+    The pool is what the anchor's ``hk.avg_pool(x, window_shape=(2, 2), strides=(2, 2))`` computes
+    on its ``(N, 10, 10, 32)`` activations: Haiku pads a window shorter than the input's rank with
+    leading ones, so the window is ``(1, 1, 2, 2)`` and it averages pairs of adjacent columns and
+    of adjacent channels, giving ``(N, 10, 5, 16)``, not the 2×2 spatial pool ``(N, 5, 5, 32)``
+    its call reads as; both are 800 features (docs/choices.md).
+
     ``conv``: :data:`CONV_IMPLEMENTATIONS` (``"matmul"``: :func:`windows_conv`, the default; the
     parameters, and so the initialisation, are the same either way)."""
 
@@ -430,14 +437,23 @@ class MinAtarTrunk(nn.Module):
     @nn.compact
     def __call__(self, obs):
         lead, x = obs.shape[:-3], jnp.asarray(obs, jnp.float32).reshape((-1,) + obs.shape[-3:])
-        init = nn.initializers.variance_scaling(1.0, "fan_in", "truncated_normal")
+        init = nn.initializers.truncated_normal(1.0 / np.sqrt(2 * 2 * x.shape[-1]))  # hk.Conv2D's
         if self.conv == "matmul":  # same padding of a 2×2 kernel: one row and column after, as XLA's
             x = _Conv(32, 2, 1, init, "windows", name="Conv_0")(jnp.pad(x, ((0, 0), (0, 1), (0, 1), (0, 0))))
         else:
             x = nn.Conv(32, (2, 2), padding="SAME", kernel_init=init, name="Conv_0")(x)
-        x = nn.avg_pool(nn.relu(x), (2, 2), strides=(2, 2), padding="VALID")
+        x = _haiku_avg_pool(nn.relu(x))
         x = x.reshape(x.shape[0], -1)
         return nn.relu(_haiku_dense(64, x.shape[-1])(x)).reshape(lead + (64,))
+
+
+def _haiku_avg_pool(x: jax.Array) -> jax.Array:
+    """Haiku's ``avg_pool(x, window_shape=(2, 2), strides=(2, 2), padding="VALID")`` on NHWC ``x``:
+    the window and strides become ``(1, 1, 2, 2)`` (leading ones for the batch dimensions Haiku
+    assumes), so each output is the mean of a 2×2 block of (width, channel):
+    ``(N, H, W, C) → (N, H, W/2, C/2)``. W and C must be even."""
+    n, h, w, c = x.shape
+    return x.reshape(n, h, w // 2, 2, c // 2, 2).mean(axis=(3, 5))
 
 
 def _haiku_dense(features: int, fan_in: int) -> nn.Dense:

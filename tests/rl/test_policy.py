@@ -328,25 +328,36 @@ def test_a_large_rollout_is_valued_in_blocks_of_steps_in_a_fraction_of_the_memor
 
 def test_minatar_actor_critic_is_pgxs_network_with_haikus_initialisation():
     """pgx's MinAtar PPO network against a numpy forward pass (2×2 same-padded convolution, ReLU,
-    2×2 average pool, dense 64 ReLU, then tanh heads), and Haiku's default initialisation:
-    the convolution's kernel of variance 1/fan-in, each dense kernel of std 1/√fan-in times a
-    two-sided 2σ truncated normal's std, 0.880 (Haiku does not correct it), zero biases."""
-    actor = minatar_actor_critic((10, 10, 4), 3)
+    the anchor's average pool, dense 64 ReLU, then tanh heads), and Haiku's default
+    initialisation: every kernel of std 1/√fan-in times a two-sided 2σ truncated normal's std,
+    0.880 (Haiku does not correct it), cut at 2/√fan-in, zero biases.
+
+    The pool is ``hk.avg_pool(x, window_shape=(2, 2), strides=(2, 2), padding="VALID")`` as
+    Haiku reads it: a window shorter than the input's rank gets leading ones, (1, 1, 2, 2) on
+    NHWC, so it averages 2×2 blocks of (width, channel). Negative control: the 2×2 spatial pool
+    the call reads as, with the same 800 features, gives another function."""
+    actor = minatar_actor_critic((10, 10, 8), 3)
     params = actor.init(*jax.random.split(jax.random.key(0), 3))
     trunk = params["policy"]["trunk"]["params"]
-    kernel = np.asarray(trunk["Conv_0"]["kernel"])
-    assert kernel.shape == (2, 2, 4, 32) and np.std(kernel) == pytest.approx(1 / np.sqrt(16), rel=0.15)
-    dense = np.asarray(trunk["Dense_0"]["kernel"])  # 5·5·32 = 800 inputs
+    kernel = np.asarray(trunk["Conv_0"]["kernel"])  # 2·2·8 = 32 inputs, 1,024 weights
+    assert kernel.shape == (2, 2, 8, 32) and np.std(kernel) == pytest.approx(0.880 / np.sqrt(32), rel=0.06)
+    assert np.abs(kernel).max() <= 2 / np.sqrt(32) + 1e-6  # cut at 2σ of the uncorrected std
+    dense = np.asarray(trunk["Dense_0"]["kernel"])  # 10·5·16 = 800 inputs
     assert dense.shape == (800, 64) and np.std(dense) == pytest.approx(0.880 / np.sqrt(800), rel=0.05)
-    assert np.abs(dense).max() <= 2 / np.sqrt(800) + 1e-6  # cut at 2σ
+    assert np.abs(dense).max() <= 2 / np.sqrt(800) + 1e-6
     assert all(float(np.abs(b).max()) == 0 for b in jax.tree.leaves(params) if b.ndim == 1)
-    obs = (np.random.default_rng(1).random((3, 10, 10, 4)) < 0.2).astype(np.float32)
+    obs = (np.random.default_rng(1).random((3, 10, 10, 8)) < 0.2).astype(np.float32)
     # numpy: same padding of a 2×2 kernel pads one row and column after (XLA's and Haiku's).
     x = np.pad(obs.astype(np.float64), ((0, 0), (0, 1), (0, 1), (0, 0)))
     conv = sum(np.einsum("nhwc,cf->nhwf", x[:, i:i + 10, j:j + 10], kernel[i, j].astype(np.float64))
                for i in range(2) for j in range(2)) + np.asarray(trunk["Conv_0"]["bias"])
-    pooled = np.maximum(conv, 0).reshape(3, 5, 2, 5, 2, 32).mean(axis=(2, 4)).reshape(3, -1)
-    h = np.maximum(pooled @ dense + np.asarray(trunk["Dense_0"]["bias"]), 0)
+    relu = np.maximum(conv, 0)
+    pooled = np.stack([relu[:, :, 0::2, 0::2], relu[:, :, 1::2, 0::2], relu[:, :, 0::2, 1::2],
+                       relu[:, :, 1::2, 1::2]]).mean(0)  # windows (1, 1, 2, 2), strides (1, 1, 2, 2)
+    assert pooled.shape == (3, 10, 5, 16)
+    h = np.maximum(pooled.reshape(3, -1) @ dense + np.asarray(trunk["Dense_0"]["bias"]), 0)
+    spatial = relu.reshape(3, 5, 2, 5, 2, 32).mean(axis=(2, 4)).reshape(3, -1)
+    h_spatial = np.maximum(spatial @ dense + np.asarray(trunk["Dense_0"]["bias"]), 0)
 
     def head(p, x):
         p = p["params"]
@@ -356,10 +367,11 @@ def test_minatar_actor_critic_is_pgxs_network_with_haikus_initialisation():
 
     v, _ = actor.values(params, None, jnp.asarray(obs), False)
     np.testing.assert_allclose(v, head(params["value"], h)[:, 0], rtol=1e-4, atol=1e-5)
+    assert not np.allclose(v, head(params["value"], h_spatial)[:, 0], rtol=1e-2, atol=1e-3)
     np.testing.assert_array_equal(actor.deterministic(params, None, jnp.asarray(obs)),
                                   head(params["policy"]["actor"], h).argmax(-1))
     # A batch of batches (time × envs) is read as one.
-    stacked = actor.values(params, None, jnp.asarray(obs).reshape(1, 3, 10, 10, 4), False)[0]
+    stacked = actor.values(params, None, jnp.asarray(obs).reshape(1, 3, 10, 10, 8), False)[0]
     np.testing.assert_allclose(stacked[0], v, rtol=1e-6)
 
 
