@@ -437,7 +437,7 @@ class MinAtarTrunk(nn.Module):
     @nn.compact
     def __call__(self, obs):
         lead, x = obs.shape[:-3], jnp.asarray(obs, jnp.float32).reshape((-1,) + obs.shape[-3:])
-        init = nn.initializers.truncated_normal(1.0 / np.sqrt(2 * 2 * x.shape[-1]))  # hk.Conv2D's
+        init = _haiku_init(2 * 2 * x.shape[-1])  # hk.Conv2D's: fan-in of a 2×2 kernel
         if self.conv == "matmul":  # same padding of a 2×2 kernel: one row and column after, as XLA's
             x = _Conv(32, 2, 1, init, "windows", name="Conv_0")(jnp.pad(x, ((0, 0), (0, 1), (0, 1), (0, 0))))
         else:
@@ -456,10 +456,15 @@ def _haiku_avg_pool(x: jax.Array) -> jax.Array:
     return x.reshape(n, h, w // 2, 2, c // 2, 2).mean(axis=(3, 5))
 
 
+def _haiku_init(fan_in: int) -> Callable:
+    """Haiku's default kernel initialisation (``hk.Linear``, ``hk.Conv2D``): a truncated normal of
+    std 1/√fan-in, cut at ±2 std, its std not corrected."""
+    return nn.initializers.truncated_normal(1.0 / np.sqrt(fan_in))
+
+
 def _haiku_dense(features: int, fan_in: int) -> nn.Dense:
-    """A dense layer initialised as Haiku's ``hk.Linear``: a truncated normal of std 1/√fan-in
-    (cut at ±2 std, its std not corrected), zero bias."""
-    return nn.Dense(features, kernel_init=nn.initializers.truncated_normal(1.0 / np.sqrt(fan_in)))
+    """A dense layer initialised as Haiku's ``hk.Linear`` (:func:`_haiku_init`), zero bias."""
+    return nn.Dense(features, kernel_init=_haiku_init(fan_in))
 
 
 class _MinAtarHead(nn.Module):
